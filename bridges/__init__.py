@@ -1,0 +1,1 @@
+"""Hardware bridges: lifecycle, framing, emulators."""

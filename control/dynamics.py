@@ -1,0 +1,35 @@
+"""The interface SBMPC rolls out: a batched, torch-based dynamics model."""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+
+@runtime_checkable
+class DynamicsModel(Protocol):
+    """A model that predicts K candidate trajectories in one batched call.
+
+    Implemented by the Neural ODE (``control.node``) and by the simulator adapter (an oracle rolled out
+    in Warp), so the controller treats the learned model and the simulator alike.
+
+    Attributes:
+        state_dim: n, the length of a state vector.
+        action_dim: m, the length of an input vector.
+        dt: the control period [s] between consecutive predicted states.
+    """
+
+    state_dim: int
+    action_dim: int
+    dt: float
+
+    def rollout(self, x0, U):
+        """Predict states.
+
+        Args:
+            x0: ``(K, n)`` torch tensor, the current state of each candidate.
+            U: ``(K, H, m)`` torch tensor, the input sequences.
+
+        Returns:
+            ``(K, H, n)`` torch tensor: ``X[:, k]`` is the state after applying ``U[:, k]``.
+        """
+        ...
