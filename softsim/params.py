@@ -11,8 +11,9 @@ import math
 import numpy as np
 
 
-def check_scalar(name: str, value, unit: str, *, low: float = -math.inf, high: float = math.inf,
-                 low_open: bool = False) -> float:
+def check_scalar(
+    name: str, value, unit: str, *, low: float = -math.inf, high: float = math.inf, low_open: bool = False
+) -> float:
     """Return ``value`` as a float if it is finite and in range, else raise ``ValueError``.
 
     Args:
@@ -43,8 +44,17 @@ def check_nonnegative(name: str, value, unit: str) -> float:
     return check_scalar(name, value, unit, low=0.0)
 
 
-def per_world(name: str, value, world_count: int, trailing: tuple[int, ...] = (), *, unit: str = "",
-              low: float = -math.inf, high: float = math.inf, low_open: bool = False) -> np.ndarray:
+def per_world(
+    name: str,
+    value,
+    world_count: int,
+    trailing: tuple[int, ...] = (),
+    *,
+    unit: str = "",
+    low: float = -math.inf,
+    high: float = math.inf,
+    low_open: bool = False,
+) -> np.ndarray:
     """Normalise a per-world parameter to shape ``(P, *trailing)`` with ``P`` in ``{1, world_count}``.
 
     A scalar (or an array of shape ``trailing``) becomes ``P = 1`` and is shared by every world; an array
