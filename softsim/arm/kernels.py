@@ -5,7 +5,11 @@ Conventions (STYLE.md): every array has a leading world axis ``w``; a per-world 
 index ``j`` is the *start* of element ``j``: index 0 is the clamp (a ghost element carrying the fixed
 base frame, Voronoi rest length l_0 / 2), index ``j >= 1`` lies between elements ``j - 1`` and ``j``.
 Quaternions ``q_j`` take material components to lab components (R_j = Q_j^T); angular velocities are
-in material components.
+in material components. Node positions and element frames are float64 (everything else float32): positions near 0.3 m carry
+only 3e-8 m of float32 resolution and float32 frames round by ~3e-8 rad per step; fed through the stiff
+axial, tendon and shear-rotation springs, that rounding heated an undamped rod by 3.6 % of its energy
+over 100 periods (positions) and by ~5e-10 J per period whatever the amplitude (frames), measured here.
+Strains are formed in float64 and then carried on in float32.
 
 One step of position Verlet (models.md 1.2) is five per-index bodies, written once as ``@wp.func`` and
 run either as five kernels over (world, index) (``*_kernel``: CUDA, and the differentiable path under
@@ -70,8 +74,8 @@ class RodParams:
     translational_damping: wp.array(dtype=float)
     rotational_damping: wp.array(dtype=float)
     gravity: wp.array(dtype=wp.vec3)
-    base_position: wp.array(dtype=wp.vec3)
-    base_orientation: wp.array(dtype=wp.quat)
+    base_position: wp.array(dtype=wp.vec3d)
+    base_orientation: wp.array(dtype=wp.quatd)
     tendon_offset: wp.array(dtype=wp.vec3)
     tendon_stiffness: wp.array(dtype=float)
     tendon_pretension: wp.array(dtype=float)
@@ -88,15 +92,15 @@ class RodParams:
 class RodScratch:
     """Intermediate per-step quantities, shape (world_count, element_count) unless noted."""
 
-    node_position_mid: wp.array2d(dtype=wp.vec3)  # (W, N + 1) positions after the opening half drift [m]
-    orientation_mid: wp.array2d(dtype=wp.quat)  # frames after the opening half drift
+    node_position_mid: wp.array2d(dtype=wp.vec3d)  # (W, N + 1) positions after the opening half drift [m]
+    orientation_mid: wp.array2d(dtype=wp.quatd)  # frames after the opening half drift (float64)
     dilatation: wp.array2d(dtype=float)  # e_j = l_j / l0_j
     voronoi_dilatation: wp.array2d(dtype=float)  # eps_j = D_j / D0_j
     shear_strain: wp.array2d(dtype=wp.vec3)  # sigma_j, material frame
     dilatation_rate: wp.array2d(dtype=float)  # de_j/dt [1/s]
     curvature: wp.array2d(dtype=wp.vec3)  # kappa_j at Voronoi j [1/m], material frame
     internal_force: wp.array2d(dtype=wp.vec3)  # n_j [N], material frame
-    node_force: wp.array2d(dtype=wp.vec3)  # Q_j^T n_j / e_j [N], lab frame
+    node_force: wp.array2d(dtype=wp.vec3)  # Q_j^T n_j [N], lab frame
     couple_bend: wp.array2d(dtype=wp.vec3)  # tau_j / eps_j^3 [N m]
     couple_transport: wp.array2d(dtype=wp.vec3)  # kappa_j x tau_j D0_j / eps_j^3 [N m]
 
@@ -139,10 +143,33 @@ def quat_rotation_vector(r: wp.quat):
 
 
 @wp.func
+def quat_rotation_vector64(r: wp.quatd):
+    """Float64 :func:`quat_rotation_vector`, returned in float32 (the curvature of two float64 frames)."""
+    v = wp.vec3d(r[0], r[1], r[2])
+    c = r[3]
+    if c < wp.float64(0.0):
+        v = -v
+        c = -c
+    s2 = wp.dot(v, v)
+    z2 = s2 / (c * c)
+    scale = (wp.float64(2.0) / c) * (wp.float64(1.0) - z2 / wp.float64(3.0) + z2 * z2 / wp.float64(5.0))
+    if z2 > wp.float64(2.5e-3):
+        s = wp.sqrt(s2)
+        scale = wp.float64(2.0) * wp.atan2(s, c) / s
+    return wp.vec3(v * scale)
+
+
+@wp.func
+def rotate_by(q: wp.quatd, r: wp.quat):
+    """q * r for a float64 frame q and a float32 increment r, renormalised, in float64."""
+    return wp.normalize(q * wp.quatd(r))
+
+
+@wp.func
 def node_mass(p: RodParams, w: int, i: int):
     """Lumped node mass [kg]: half of each adjacent element's rho A l0."""
     n = p.element_count
-    length = 0.0
+    length = float(0.0)
     if i > 0:
         length += 0.5 * p.rest_length[i - 1]
     if i < n:
@@ -154,29 +181,29 @@ def node_mass(p: RodParams, w: int, i: int):
 @wp.func
 def drift_at(
     p: RodParams,
-    x: wp.array2d(dtype=wp.vec3),
+    x: wp.array2d(dtype=wp.vec3d),
     v: wp.array2d(dtype=wp.vec3),
-    q: wp.array2d(dtype=wp.quat),
+    q: wp.array2d(dtype=wp.quatd),
     omega: wp.array2d(dtype=wp.vec3),
     half_dt: float,
     w: int,
     begin: int,
     end: int,
-    x_mid: wp.array2d(dtype=wp.vec3),
-    q_mid: wp.array2d(dtype=wp.quat),
+    x_mid: wp.array2d(dtype=wp.vec3d),
+    q_mid: wp.array2d(dtype=wp.quatd),
 ):
     for i in range(begin, end):
-        x_mid[w, i] = x[w, i] + half_dt * v[w, i]
+        x_mid[w, i] = x[w, i] + wp.vec3d(half_dt * v[w, i])
         if i < p.element_count:
-            q_mid[w, i] = wp.normalize(q[w, i] * quat_exp(half_dt * omega[w, i]))
+            q_mid[w, i] = rotate_by(q[w, i], quat_exp(half_dt * omega[w, i]))
 
 
 # ---- stage 2: strains -------------------------------------------------------------------------------
 @wp.func
 def strain_at(
     p: RodParams,
-    x: wp.array2d(dtype=wp.vec3),
-    q: wp.array2d(dtype=wp.quat),
+    x: wp.array2d(dtype=wp.vec3d),
+    q: wp.array2d(dtype=wp.quatd),
     v: wp.array2d(dtype=wp.vec3),
     w: int,
     begin: int,
@@ -184,25 +211,25 @@ def strain_at(
     s: RodScratch,
 ):
     for j in range(begin, end):
-        # Shear/stretch strain sigma = e Q t - e3 [G18 eq. 2.9]; e = l / l0.
+        # Shear/stretch strain sigma = e Q t - e3 = Q (x_{j+1} - x_j) / l0 - e3 [G18 eq. 2.9], formed in
+        # float64 from float64 positions and frames.
         d = x[w, j + 1] - x[w, j]
         length = wp.length(d)
-        t = d / length
         l0 = p.rest_length[j]
-        e = length / l0
+        e = float(length) / l0
         s.dilatation[w, j] = e
-        s.shear_strain[w, j] = e * wp.quat_rotate_inv(q[w, j], t) - wp.vec3(0.0, 0.0, 1.0)
-        s.dilatation_rate[w, j] = wp.dot(t, v[w, j + 1] - v[w, j]) / l0
+        s.shear_strain[w, j] = wp.vec3(wp.quat_rotate_inv(q[w, j], d)) / l0 - wp.vec3(0.0, 0.0, 1.0)
+        s.dilatation_rate[w, j] = wp.dot(wp.vec3(d / length), v[w, j + 1] - v[w, j]) / l0
         # Curvature at Voronoi j: rotation vector of Q_{j-1} -> Q_j over D0_j [G18 eq. 2.11]; the ghost
         # element j - 1 = -1 is the clamp frame, its Voronoi domain is the first half element.
         qa = p.base_orientation[w % p.base_orientation.shape[0]]
         eps = e
         if j > 0:
             qa = q[w, j - 1]
-            length_prev = wp.length(x[w, j] - x[w, j - 1])
-            eps = (length_prev + length) / (p.rest_length[j - 1] + l0)
+            length_prev = float(wp.length(x[w, j] - x[w, j - 1]))
+            eps = (length_prev + float(length)) / (p.rest_length[j - 1] + l0)
         s.voronoi_dilatation[w, j] = eps
-        s.curvature[w, j] = quat_rotation_vector(wp.quat_inverse(qa) * q[w, j]) / p.rest_voronoi[j]
+        s.curvature[w, j] = quat_rotation_vector64(wp.quat_inverse(qa) * q[w, j]) / p.rest_voronoi[j]
 
 
 # ---- stage 3: steppers and tendon tension -------------------------------------------------------------
@@ -240,7 +267,7 @@ def tendons_at(
     n = p.element_count
     pw = w % p.tendon_stiffness.shape[0]
     k_t = p.tendon_stiffness[pw]
-    stretch = 0.0
+    stretch = float(0.0)
     bend = wp.vec3(0.0, 0.0, 0.0)
     for j in range(n):
         stretch += p.rest_length[j] * (1.0 + s.shear_strain[w, j][2])
@@ -251,8 +278,8 @@ def tendons_at(
         theta_out[w, k] = theta
         rate_out[w, k] = rate
         path = stretch - wp.dot(bend, wp.cross(wp.vec3(0.0, 0.0, 1.0), p.tendon_offset[k]))
-        # Free length l0 - r_c theta + slack, with l0 set so that the straight rod at theta = 0 carries
-        # the pretension; T = max(0, k_t (l - l_free)) (models.md 1.3).
+        # Free length l0 - r_c theta + slack, with l0 set so that the straight rod at theta = 0, compressed
+        # by the tendons, carries the pretension; T = max(0, k_t (l - l_free)) (models.md 1.3).
         free = (
             p.rest_path_length
             - pretension / k_t
@@ -266,7 +293,7 @@ def tendons_at(
 @wp.func
 def internal_at(
     p: RodParams,
-    q: wp.array2d(dtype=wp.quat),
+    q: wp.array2d(dtype=wp.quatd),
     tension: wp.array2d(dtype=float),
     w: int,
     begin: int,
@@ -276,7 +303,7 @@ def internal_at(
     # Tendon rest-strain model T1 (models.md 1.3): sigma0_eff = sigma0 - S^-1 sum T e3 and
     # kappa0_eff = kappa0 + B^-1 sum T e3 x rho, i.e. the section force gains the tendon's tension +T e3
     # (so a free rod ends compressed by T / EA) and the couple gains rho x T e3 = -T e3 x rho.
-    total = 0.0
+    total = float(0.0)
     moment = wp.vec3(0.0, 0.0, 0.0)
     for k in range(TENDON_COUNT):
         tk = tension[w, k]
@@ -286,9 +313,11 @@ def internal_at(
     bend = p.bend_matrix[w % p.bend_matrix.shape[0]]
     for j in range(begin, end):
         n = wp.cw_mul(shear, s.shear_strain[w, j]) + wp.vec3(0.0, 0.0, total)
-        e = s.dilatation[w, j]
         s.internal_force[w, j] = n
-        s.node_force[w, j] = wp.quat_rotate(q[w, j], n) / e
+        # Node force Q^T n and shear-stretch couple (sigma + e3) x n l0 are the exact gradients of the
+        # elastic energy 1/2 sigma^T S sigma l0 (PyElastica divides the force by e, which makes the static
+        # extension e = 1 / (1 - F/EA), 1 % off F L / EA at this strain; docs/rod.md).
+        s.node_force[w, j] = wp.quat_rotate(wp.quat(q[w, j]), n)
         kappa = s.curvature[w, j]
         tau = wp.cw_mul(bend, kappa - p.rest_curvature[j]) - moment
         eps = s.voronoi_dilatation[w, j]
@@ -321,15 +350,15 @@ def kick_at(
     w: int,
     begin: int,
     end: int,
-    x_out: wp.array2d(dtype=wp.vec3),
+    x_out: wp.array2d(dtype=wp.vec3d),
     v_out: wp.array2d(dtype=wp.vec3),
-    q_out: wp.array2d(dtype=wp.quat),
+    q_out: wp.array2d(dtype=wp.quatd),
     omega_out: wp.array2d(dtype=wp.vec3),
 ):
     n = p.element_count
     half_dt = 0.5 * dt
     for i in range(begin, end):
-        # Node i: m v' = Delta^h(Q^T n / e) + m g + F_ext (models.md 1.2); node 0 is clamped.
+        # Node i: m v' = Delta^h(Q^T n) + m g + F_ext (models.md 1.2); node 0 is clamped.
         if i == 0:
             x_out[w, 0] = p.base_position[w % p.base_position.shape[0]]
             v_out[w, 0] = wp.vec3(0.0, 0.0, 0.0)
@@ -342,8 +371,8 @@ def kick_at(
                 force += tip_force[w]
             vi = (v[w, i] + (dt / m) * force) * decay_v
             v_out[w, i] = vi
-            x_out[w, i] = s.node_position_mid[w, i] + half_dt * vi
-        # Element i: (J/e) omega' = Delta^h(tau/eps^3) + A^h(kappa x tau D0/eps^3) + (Q t x n) l0
+            x_out[w, i] = s.node_position_mid[w, i] + wp.vec3d(half_dt * vi)
+        # Element i: (J/e) omega' = Delta^h(tau/eps^3) + A^h(kappa x tau D0/eps^3) + (e Q t x n) l0
         #            + (J omega / e) x omega + (J omega / e)(de/dt)/e + C_ext   [G18 eq. 2.14; PyElastica].
         if i < n:
             j = i
@@ -357,26 +386,26 @@ def kick_at(
             if j + 1 < n:
                 torque += s.couple_bend[w, j + 1] + 0.5 * s.couple_transport[w, j + 1]
             else:
-                torque += wp.quat_rotate_inv(s.orientation_mid[w, j], tip_couple[w])
+                torque += wp.quat_rotate_inv(wp.quat(s.orientation_mid[w, j]), tip_couple[w])
             l0 = p.rest_length[j]
-            tangent = (s.shear_strain[w, j] + wp.vec3(0.0, 0.0, 1.0)) / e  # Q t, material frame
-            torque += wp.cross(tangent, s.internal_force[w, j]) * l0
+            stretch = s.shear_strain[w, j] + wp.vec3(0.0, 0.0, 1.0)  # e Q t, material frame
+            torque += wp.cross(stretch, s.internal_force[w, j]) * l0
             inertia = p.inertia_density[w % p.inertia_density.shape[0]] * l0
             om = omega[w, j]
             j_omega = wp.cw_mul(inertia, om) / e
             torque += wp.cross(j_omega, om) + j_omega * (s.dilatation_rate[w, j] / e)
             om_new = (om + dt * e * wp.cw_div(torque, inertia)) * decay_omega
             omega_out[w, j] = om_new
-            q_out[w, j] = wp.normalize(s.orientation_mid[w, j] * quat_exp(half_dt * om_new))
+            q_out[w, j] = rotate_by(s.orientation_mid[w, j], quat_exp(half_dt * om_new))
 
 
 # ---- staged kernels (CUDA; differentiable path) ------------------------------------------------------
 @wp.kernel
 def drift_kernel(
     p: RodParams,
-    x: wp.array2d(dtype=wp.vec3),
+    x: wp.array2d(dtype=wp.vec3d),
     v: wp.array2d(dtype=wp.vec3),
-    q: wp.array2d(dtype=wp.quat),
+    q: wp.array2d(dtype=wp.quatd),
     omega: wp.array2d(dtype=wp.vec3),
     half_dt: float,
     s: RodScratch,
@@ -433,9 +462,9 @@ def kick_kernel(
     tip_couple: wp.array(dtype=wp.vec3),
     s: RodScratch,
     dt: float,
-    x_out: wp.array2d(dtype=wp.vec3),
+    x_out: wp.array2d(dtype=wp.vec3d),
     v_out: wp.array2d(dtype=wp.vec3),
-    q_out: wp.array2d(dtype=wp.quat),
+    q_out: wp.array2d(dtype=wp.quatd),
     omega_out: wp.array2d(dtype=wp.vec3),
 ):
     w, i = wp.tid()
@@ -464,9 +493,9 @@ def kick_kernel(
 @wp.kernel
 def fused_steps_kernel(
     p: RodParams,
-    x_in: wp.array2d(dtype=wp.vec3),
+    x_in: wp.array2d(dtype=wp.vec3d),
     v_in: wp.array2d(dtype=wp.vec3),
-    q_in: wp.array2d(dtype=wp.quat),
+    q_in: wp.array2d(dtype=wp.quatd),
     omega_in: wp.array2d(dtype=wp.vec3),
     theta_in: wp.array2d(dtype=float),
     rate_in: wp.array2d(dtype=float),
@@ -476,9 +505,9 @@ def fused_steps_kernel(
     dt: float,
     substeps: int,
     s: RodScratch,
-    x: wp.array2d(dtype=wp.vec3),
+    x: wp.array2d(dtype=wp.vec3d),
     v: wp.array2d(dtype=wp.vec3),
-    q: wp.array2d(dtype=wp.quat),
+    q: wp.array2d(dtype=wp.quatd),
     omega: wp.array2d(dtype=wp.vec3),
     theta: wp.array2d(dtype=float),
     rate: wp.array2d(dtype=float),

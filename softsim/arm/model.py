@@ -29,11 +29,11 @@ class State:
     """Rod state at one instant; every array has a leading world axis."""
 
     node_position: object
-    """Node positions [m], shape (world_count, element_count + 1), vec3, lab frame."""
+    """Node positions [m], shape (world_count, element_count + 1), vec3d (float64), lab frame."""
     node_velocity: object
     """Node velocities [m/s], shape (world_count, element_count + 1), vec3, lab frame."""
     element_orientation: object
-    """Element frames, shape (world_count, element_count), quat (x, y, z, w), material -> lab."""
+    """Element frames, shape (world_count, element_count), quatd (float64; x, y, z, w), material -> lab."""
     element_angular_velocity: object
     """Element angular velocities [rad/s], shape (world_count, element_count), vec3, material frame."""
     capstan_angle: object
@@ -160,13 +160,16 @@ class Model:
         p.translational_damping = arr(damping, float)
         p.rotational_damping = arr(damping, float)
         p.gravity = arr(np.asarray(config.gravity)[None], wp.vec3)
-        p.base_position = arr(np.asarray(config.base_position)[None], wp.vec3)
-        p.base_orientation = arr(np.asarray(config.base_quaternion)[None], wp.quat)
+        p.base_position = wp.array(np.asarray(config.base_position, np.float64)[None], dtype=wp.vec3d, device=device)
+        p.base_orientation = wp.array(np.asarray(config.base_quaternion, np.float64)[None], dtype=wp.quatd, device=device)
         p.tendon_offset = arr(rho, wp.vec3)
         p.tendon_stiffness = arr(k_t, float)
         p.tendon_pretension = arr(pretension, float)
         p.tendon_slack = wp.array(slack.astype(np.float32), dtype=float, device=device)
-        p.rest_path_length = float(rest_length.sum())
+        # Path length of each tendon on the straight rod at equilibrium under its own pretension: the four
+        # tendons compress the rod by sum T_pre / EA (shared geometry, so the shared config values set it).
+        p.rest_path_length = float(rest_length.sum()) * (1.0 - TENDON_COUNT * config.tendon_pretension
+                                                          / config.shear_matrix[2])
         p.capstan_radius = config.capstan_radius
         p.capstan_rate_limit = config.capstan_rate_limit
         p.capstan_accel_limit = config.capstan_accel_limit
@@ -184,11 +187,12 @@ class Model:
 
     # ---- allocation -------------------------------------------------------------------------------
     def straight_configuration(self) -> tuple[np.ndarray, np.ndarray]:
-        """Node positions (node_count, 3) and element quaternions (element_count, 4) of the rest shape."""
+        """Node positions (node_count, 3) and element quaternions (element_count, 4) of the rest shape: the
+        straight rod compressed by the tendons' pretension (4 T_pre / EA), so that it is an equilibrium."""
         c = self.config
         q = np.asarray(c.base_quaternion, dtype=np.float64)
         d3 = _rotate(q, np.array([0.0, 0.0, 1.0]))
-        s = np.linspace(0.0, c.length, self.node_count)
+        s = np.linspace(0.0, self.params.rest_path_length, self.node_count)
         x = np.asarray(c.base_position)[None] + s[:, None] * d3[None]
         return x, np.tile(q, (self.element_count, 1))
 
@@ -199,7 +203,7 @@ class Model:
         w, n = self.world_count, self.element_count
 
         def full(a, dtype):
-            data = np.broadcast_to(a, (w, *a.shape)).astype(np.float32)
+            data = np.broadcast_to(a, (w, *a.shape)).astype(np.float64 if dtype in (wp.vec3d, wp.quatd) else np.float32)
             return wp.array(data, dtype=dtype, device=self.device, requires_grad=requires_grad)
 
         def zeros(shape, dtype):
@@ -210,9 +214,9 @@ class Model:
             :, None
         ]
         return State(
-            node_position=full(x, wp.vec3),
+            node_position=full(x, wp.vec3d),
             node_velocity=zeros((w, n + 1), wp.vec3),
-            element_orientation=full(q, wp.quat),
+            element_orientation=full(q, wp.quatd),
             element_angular_velocity=zeros((w, n), wp.vec3),
             capstan_angle=zeros((w, TENDON_COUNT), float),
             capstan_rate=zeros((w, TENDON_COUNT), float),

@@ -47,8 +47,8 @@ class Solver:
             return wp.zeros(s, dtype=dtype, device=m.device, requires_grad=grad)
 
         s = kernels.RodScratch()
-        s.node_position_mid = z(wp.vec3, (m.world_count, m.node_count))
-        s.orientation_mid = z(wp.quat)
+        s.node_position_mid = z(wp.vec3d, (m.world_count, m.node_count))
+        s.orientation_mid = z(wp.quatd)
         s.dilatation = z(float)
         s.voronoi_dilatation = z(float)
         s.shear_strain = z(wp.vec3)
