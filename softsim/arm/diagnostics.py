@@ -72,11 +72,15 @@ def energy(model: Model, state: State) -> dict[str, np.ndarray]:
     phi = np.radians(cfg.tendon_angles)
     rho = cfg.tendon_offset * np.stack([np.cos(phi), np.sin(phi), np.zeros(4)], 1)
     e3_x_rho = np.cross(np.array([0.0, 0.0, 1.0]), rho)  # (4, 3)
-    path = np.sum(l0 * (1.0 + sigma[..., 2]), -1)[:, None] - np.einsum("wj,wjc,kc->wk", np.ones((w, len(d0))) * d0,
-                                                                        kappa, e3_x_rho)
+    path = np.sum(l0 * (1.0 + sigma[..., 2]), -1)[:, None] - np.einsum(
+        "wj,wjc,kc->wk", np.ones((w, len(d0))) * d0, kappa, e3_x_rho
+    )
     k_t = pw("tendon_stiffness")
-    free = model.params.rest_path_length - pw("tendon_pretension")[:, None] / k_t[:, None] - cfg.capstan_radius * theta + pw(
-        "tendon_slack"
+    free = (
+        model.params.rest_path_length
+        - pw("tendon_pretension")[:, None] / k_t[:, None]
+        - cfg.capstan_radius * theta
+        + pw("tendon_slack")
     )
     stretch = np.maximum(path - free, 0.0)
     tendon = 0.5 * np.sum(k_t[:, None] * stretch * stretch, -1)
@@ -85,8 +89,9 @@ def energy(model: Model, state: State) -> dict[str, np.ndarray]:
     return {"kinetic": kinetic, "elastic": elastic, "tendon": tendon, "gravity": gravity, "total": total}
 
 
-def relax(model: Model, solver, state: State, control: Control, dt: float, *, seconds: float,
-          chunk: int = 2000) -> State:
+def relax(
+    model: Model, solver, state: State, control: Control, dt: float, *, seconds: float, chunk: int = 2000
+) -> State:
     """Step ``seconds`` of simulated time from ``state`` and return the final state (a new State)."""
     a, b = state, model.state()
     steps = int(round(seconds / dt))

@@ -5,11 +5,13 @@ Conventions (STYLE.md): every array has a leading world axis ``w``; a per-world 
 index ``j`` is the *start* of element ``j``: index 0 is the clamp (a ghost element carrying the fixed
 base frame, Voronoi rest length l_0 / 2), index ``j >= 1`` lies between elements ``j - 1`` and ``j``.
 Quaternions ``q_j`` take material components to lab components (R_j = Q_j^T); angular velocities are
-in material components. Node positions and element frames are float64 (everything else float32): positions near 0.3 m carry
-only 3e-8 m of float32 resolution and float32 frames round by ~3e-8 rad per step; fed through the stiff
-axial, tendon and shear-rotation springs, that rounding heated an undamped rod by 3.6 % of its energy
-over 100 periods (positions) and by ~5e-10 J per period whatever the amplitude (frames), measured here.
-Strains are formed in float64 and then carried on in float32.
+in material components.
+
+Node positions and element frames are float64, everything else float32. Positions near 0.3 m carry only
+3e-8 m of float32 resolution and float32 frames round by ~3e-8 rad per step; fed through the stiff axial,
+tendon and shear-rotation springs, that rounding heated an undamped rod by 3.6 % of its energy over 100
+periods (positions) and by ~5e-10 J per period whatever the amplitude (frames), measured here. Strains are
+formed in float64 and then carried on in float32.
 
 One step of position Verlet (models.md 1.2) is five per-index bodies, written once as ``@wp.func`` and
 run either as five kernels over (world, index) (``*_kernel``: CUDA, and the differentiable path under
@@ -103,6 +105,8 @@ class RodScratch:
     node_force: wp.array2d(dtype=wp.vec3)  # Q_j^T n_j [N], lab frame
     couple_bend: wp.array2d(dtype=wp.vec3)  # tau_j / eps_j^3 [N m]
     couple_transport: wp.array2d(dtype=wp.vec3)  # kappa_j x tau_j D0_j / eps_j^3 [N m]
+    path_stretch: wp.array(dtype=float)  # (W,) sum_j l0_j (1 + sigma_j . e3) [m]
+    path_bend: wp.array(dtype=wp.vec3)  # (W,) sum_j D0_j kappa_j [rad]
 
 
 @wp.func
@@ -189,10 +193,14 @@ def drift_at(
     w: int,
     begin: int,
     end: int,
-    x_mid: wp.array2d(dtype=wp.vec3d),
-    q_mid: wp.array2d(dtype=wp.quatd),
+    s: RodScratch,
 ):
+    x_mid = s.node_position_mid
+    q_mid = s.orientation_mid
     for i in range(begin, end):
+        if i == 0:  # reset the tendon path sums that the strain stage accumulates
+            s.path_stretch[w] = 0.0
+            s.path_bend[w] = wp.vec3(0.0, 0.0, 0.0)
         x_mid[w, i] = x[w, i] + wp.vec3d(half_dt * v[w, i])
         if i < p.element_count:
             q_mid[w, i] = rotate_by(q[w, i], quat_exp(half_dt * omega[w, i]))
@@ -229,21 +237,27 @@ def strain_at(
             length_prev = float(wp.length(x[w, j] - x[w, j - 1]))
             eps = (length_prev + float(length)) / (p.rest_length[j - 1] + l0)
         s.voronoi_dilatation[w, j] = eps
-        s.curvature[w, j] = quat_rotation_vector64(wp.quat_inverse(qa) * q[w, j]) / p.rest_voronoi[j]
+        kappa = quat_rotation_vector64(wp.quat_inverse(qa) * q[w, j]) / p.rest_voronoi[j]
+        s.curvature[w, j] = kappa
+        # Tendon path sums (stage 3) as atomic adds: differentiable, unlike a loop-carried sum.
+        sigma3 = s.shear_strain[w, j][2]
+        wp.atomic_add(s.path_stretch, w, l0 * (1.0 + sigma3))
+        wp.atomic_add(s.path_bend, w, p.rest_voronoi[j] * kappa)
 
 
 # ---- stage 3: steppers and tendon tension -------------------------------------------------------------
 @wp.func
 def stepper_update(p: RodParams, theta: float, rate: float, command: float, dt: float):
     """Position-controlled stepper: rate command min(k_p |e|, sqrt(2 a |e|), rate_max) toward the target
-    (the sqrt term brakes in time), then acceleration-limited. Returns (angle, rate)."""
+    (the sqrt term brakes in time), then acceleration-limited. Returns (angle, rate) as a vec2."""
     err = command - theta
     mag = wp.min(p.capstan_gain * wp.abs(err), p.capstan_rate_limit)
     mag = wp.min(mag, wp.sqrt(2.0 * p.capstan_accel_limit * wp.abs(err) + 1.0e-20))
     target_rate = wp.sign(err) * mag
     dv = p.capstan_accel_limit * dt
     new_rate = rate + wp.clamp(target_rate - rate, -dv, dv)
-    return theta + dt * new_rate, new_rate
+    # A vec2 rather than a tuple: Warp's adjoint of tuple-returning functions dropped this gradient.
+    return wp.vec2(theta + dt * new_rate, new_rate)
 
 
 @wp.func
@@ -264,19 +278,16 @@ def tendons_at(
     # the length whose tension T does the work of the T1 section force +T e3 and couple -T e3 x rho, so
     # tendons are conservative (energy tests hold with tendons); exact for a circular arc, first order in
     # shear and twist. The clamp's Voronoi domain (the first half element) is included.
-    n = p.element_count
     pw = w % p.tendon_stiffness.shape[0]
     k_t = p.tendon_stiffness[pw]
-    stretch = float(0.0)
-    bend = wp.vec3(0.0, 0.0, 0.0)
-    for j in range(n):
-        stretch += p.rest_length[j] * (1.0 + s.shear_strain[w, j][2])
-        bend += p.rest_voronoi[j] * s.curvature[w, j]
+    stretch = s.path_stretch[w]
+    bend = s.path_bend[w]
     pretension = p.tendon_pretension[w % p.tendon_pretension.shape[0]]
     for k in range(TENDON_COUNT):
-        theta, rate = stepper_update(p, theta_in[w, k], rate_in[w, k], command[w, k], dt)
+        actuator = stepper_update(p, theta_in[w, k], rate_in[w, k], command[w, k], dt)
+        theta = actuator[0]
         theta_out[w, k] = theta
-        rate_out[w, k] = rate
+        rate_out[w, k] = actuator[1]
         path = stretch - wp.dot(bend, wp.cross(wp.vec3(0.0, 0.0, 1.0), p.tendon_offset[k]))
         # Free length l0 - r_c theta + slack, with l0 set so that the straight rod at theta = 0, compressed
         # by the tendons, carries the pretension; T = max(0, k_t (l - l_free)) (models.md 1.3).
@@ -411,7 +422,7 @@ def drift_kernel(
     s: RodScratch,
 ):
     w, i = wp.tid()
-    drift_at(p, x, v, q, omega, half_dt, w, i, i + 1, s.node_position_mid, s.orientation_mid)
+    drift_at(p, x, v, q, omega, half_dt, w, i, i + 1, s)
 
 
 @wp.kernel
@@ -530,7 +541,7 @@ def fused_steps_kernel(
     half_dt = 0.5 * dt
     decay_v, decay_omega = damping_decay(p, w, dt)
     for _step in range(substeps):
-        drift_at(p, x, v, q, omega, half_dt, w, 0, n + 1, s.node_position_mid, s.orientation_mid)
+        drift_at(p, x, v, q, omega, half_dt, w, 0, n + 1, s)
         strain_at(p, s.node_position_mid, s.orientation_mid, v, w, 0, n, s)
         tendons_at(p, s, theta, rate, command, dt, w, theta, rate, tension)
         internal_at(p, s.orientation_mid, tension, w, 0, n, s)

@@ -153,23 +153,26 @@ class Model:
         p.rest_length = arr(rest_length, float)
         p.rest_voronoi = arr(rest_voronoi, float)
         p.rest_curvature = arr(np.zeros((n, 3)), wp.vec3)
-        p.shear_matrix = arr(youngs * s_unit, wp.vec3)
-        p.bend_matrix = arr(youngs * b_unit, wp.vec3)
+        p.shear_matrix = arr(youngs[:, None] * s_unit, wp.vec3)
+        p.bend_matrix = arr(youngs[:, None] * b_unit, wp.vec3)
         p.linear_density = arr(density * config.area, float)
-        p.inertia_density = arr(density * np.array([[second, second, 2.0 * second]]), wp.vec3)
+        p.inertia_density = arr(density[:, None] * np.array([[second, second, 2.0 * second]]), wp.vec3)
         p.translational_damping = arr(damping, float)
         p.rotational_damping = arr(damping, float)
         p.gravity = arr(np.asarray(config.gravity)[None], wp.vec3)
         p.base_position = wp.array(np.asarray(config.base_position, np.float64)[None], dtype=wp.vec3d, device=device)
-        p.base_orientation = wp.array(np.asarray(config.base_quaternion, np.float64)[None], dtype=wp.quatd, device=device)
+        p.base_orientation = wp.array(
+            np.asarray(config.base_quaternion, np.float64)[None], dtype=wp.quatd, device=device
+        )
         p.tendon_offset = arr(rho, wp.vec3)
         p.tendon_stiffness = arr(k_t, float)
         p.tendon_pretension = arr(pretension, float)
         p.tendon_slack = wp.array(slack.astype(np.float32), dtype=float, device=device)
         # Path length of each tendon on the straight rod at equilibrium under its own pretension: the four
         # tendons compress the rod by sum T_pre / EA (shared geometry, so the shared config values set it).
-        p.rest_path_length = float(rest_length.sum()) * (1.0 - TENDON_COUNT * config.tendon_pretension
-                                                          / config.shear_matrix[2])
+        p.rest_path_length = float(rest_length.sum()) * (
+            1.0 - TENDON_COUNT * config.tendon_pretension / config.shear_matrix[2]
+        )
         p.capstan_radius = config.capstan_radius
         p.capstan_rate_limit = config.capstan_rate_limit
         p.capstan_accel_limit = config.capstan_accel_limit

@@ -54,6 +54,17 @@ def tip_pose(model, state) -> np.ndarray:
     return np.concatenate([x, q], axis=1).astype(np.float64)
 
 
+def check_finite(state) -> None:
+    """Raise ``FloatingPointError`` naming the worlds whose positions or capstans are not finite."""
+    x = state.node_position.numpy()
+    bad = ~np.isfinite(x).all(axis=(1, 2)) | ~np.isfinite(state.capstan_angle.numpy()).all(axis=1)
+    if bad.any():
+        raise FloatingPointError(
+            f"arm state is not finite in world(s) {np.flatnonzero(bad).tolist()}: the simulation diverged "
+            "(check dt against RodArmConfig.max_dt and the loads)"
+        )
+
+
 def observe(model, state) -> np.ndarray:
     """Noise-free observation, shape (world_count, 11) (see :func:`obs_spec`).
 
@@ -61,11 +72,8 @@ def observe(model, state) -> np.ndarray:
         FloatingPointError: if the state holds a NaN or an infinity (the simulation diverged); the
             message names the worlds.
     """
-    obs = np.concatenate([tip_pose(model, state), state.capstan_angle.numpy().astype(np.float64)], axis=1)
-    bad = ~np.isfinite(obs).all(axis=1)
-    if bad.any():
-        raise FloatingPointError(f"arm state is not finite in world(s) {np.flatnonzero(bad).tolist()}")
-    return obs
+    check_finite(state)
+    return np.concatenate([tip_pose(model, state), state.capstan_angle.numpy().astype(np.float64)], axis=1)
 
 
 class TipCamera:

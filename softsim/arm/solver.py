@@ -58,6 +58,8 @@ class Solver:
         s.node_force = z(wp.vec3)
         s.couple_bend = z(wp.vec3)
         s.couple_transport = z(wp.vec3)
+        s.path_stretch = z(float, (m.world_count,))
+        s.path_bend = z(wp.vec3, (m.world_count,))
         return s
 
     def step(

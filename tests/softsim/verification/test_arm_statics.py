@@ -64,8 +64,9 @@ def test_single_tendon_gives_constant_curvature_toward_the_tendon():
     # Inextensible, unshearable rod (EA and alpha_c GA x 100); tendon 0 at rho = r_t d1 pulled, the others
     # paid out. kappa = T r_t / EI with the tension T the model reports (models.md 1.7.2); the rod bends
     # toward the pulled tendon (+d1 = +x for the hanging arm).
-    config = RodArmConfig(gravity=(0.0, 0.0, 0.0), tendon_pretension=0.0, axial_stiffness_scale=100.0,
-                          shear_stiffness_scale=100.0)
+    config = RodArmConfig(
+        gravity=(0.0, 0.0, 0.0), tendon_pretension=0.0, axial_stiffness_scale=100.0, shear_stiffness_scale=100.0
+    )
     tip, tension, drift = run_static(config, seconds=1.5, commands=np.array([[1.68, -6.0, -6.0, -6.0]]))
     assert tension[1:].max() == 0.0
     assert 15.0 < tension[0] < 25.0
@@ -103,8 +104,9 @@ def test_axial_stretch_matches_fl_over_ea():
 
 
 def cantilever_error(element_count):
-    config = RodArmConfig(element_count=element_count, gravity=(0.0, 0.0, -0.980665), base_quaternion=HORIZONTAL,
-                          tendon_pretension=0.0)
+    config = RodArmConfig(
+        element_count=element_count, gravity=(0.0, 0.0, -0.980665), base_quaternion=HORIZONTAL, tendon_pretension=0.0
+    )
     tip, _, drift = run_static(config, seconds=2.5)
     deflection = -tip[2]
     q = config.linear_density * 0.980665
