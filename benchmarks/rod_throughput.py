@@ -1,0 +1,183 @@
+"""Rod throughput: softsim's Warp Cosserat rod against PyElastica 1.0 on the same rod, in one run.
+
+Workload: the default arm material (E = 0.576 MPa, rho = 276 kg/m^3, L = 0.3 m, r = 24 mm), N = 40
+elements, the default stable dt (Courant 0.5 of the rod's critical step), clamped horizontally and sagging
+under gravity from straight, mass-proportional exponential damping (zeta_1 = 0.05). softsim also carries
+its four tendons (PyElastica has none), so its step does more work.
+
+Prints one JSON line per configuration: element-steps per second, simulated world-seconds per wall second
+and, where a PyElastica figure exists (1 rod; 64 rods in one simulator), the ratio.
+
+    python benchmarks/rod_throughput.py                      # CPU + PyElastica (pip install pyelastica==1.0.0)
+    python benchmarks/rod_throughput.py --device cuda:0      # GPU, CUDA-graph capture, up to 65536 worlds
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+
+import numpy as np
+
+from softsim.arm.config import RodArmConfig
+from softsim.arm.model import Model, quaternion_about
+from softsim.arm.solver import Solver
+from softsim.device import resolve_device, warp
+
+HORIZONTAL = quaternion_about((0.0, 1.0, 0.0), math.pi / 2)
+
+
+def softsim_throughput(world_count: int, device: str, *, target_element_steps: float, chunk: int) -> dict:
+    wp = warp()
+    config = RodArmConfig(base_quaternion=HORIZONTAL)
+    model = Model.from_config(config, world_count=world_count, device=device)
+    dt, n = config.default_dt, config.element_count
+    a, b, control = model.state(), model.state(), model.control()
+    model.set_commands(control, np.zeros((world_count, 4)))
+    solver = Solver(model)
+    cuda = device.startswith("cuda")
+    if cuda:  # two graphs, a -> b and b -> a, each `chunk` steps
+        forward = solver.capture(a, b, control, dt, chunk)
+        backward = solver.capture(b, a, control, dt, chunk)
+
+        def advance():
+            forward()
+            backward()
+
+        per_call = 2 * chunk
+    else:
+
+        def advance():
+            solver.step(model, a, b, control, dt, chunk)
+            solver.step(model, b, a, control, dt, chunk)
+
+        per_call = 2 * chunk
+    advance()  # compile and warm up
+    wp.synchronize_device(device)
+    calls = max(1, int(target_element_steps / (per_call * n * world_count)))
+    started = time.perf_counter()
+    for _ in range(calls):
+        advance()
+    wp.synchronize_device(device)
+    wall = time.perf_counter() - started
+    if not np.isfinite(a.node_position.numpy()).all():
+        raise FloatingPointError("rod diverged during the benchmark")
+    steps = calls * per_call
+    return {
+        "code": "softsim",
+        "device": device,
+        "card": device_name(device),
+        "world_count": world_count,
+        "element_count": n,
+        "dt": dt,
+        "steps": steps,
+        "wall_s": wall,
+        "element_steps_per_s": steps * n * world_count / wall,
+        "world_seconds_per_s": steps * dt * world_count / wall,
+        "mode": "staged+cuda-graph" if cuda else "fused",
+        "substeps_per_launch": chunk,
+    }
+
+
+def pyelastica_throughput(rod_count: int, *, steps: int) -> dict | None:
+    try:
+        import elastica as ea
+    except ModuleNotFoundError:
+        return None
+    config = RodArmConfig()
+    dt, n = config.default_dt, config.element_count
+
+    class Simulator(ea.BaseSystemCollection, ea.Constraints, ea.Forcing, ea.Damping):
+        pass
+
+    sim = Simulator()
+    for k in range(rod_count):
+        rod = ea.CosseratRod.straight_rod(
+            n,
+            np.array([0.0, 0.1 * k, 0.0]),
+            np.array([1.0, 0.0, 0.0]),
+            np.array([0.0, 0.0, -1.0]),
+            config.length,
+            config.radius,
+            config.density,
+            youngs_modulus=config.youngs_modulus,
+            shear_modulus=config.shear_modulus,
+        )
+        sim.append(rod)
+        sim.constrain(rod).using(ea.OneEndFixedBC, constrained_position_idx=(0,), constrained_director_idx=(0,))
+        sim.add_forcing_to(rod).using(ea.GravityForces, acc_gravity=np.array(config.gravity))
+        sim.dampen(rod).using(
+            ea.AnalyticalLinearDamper,
+            translational_damping_constant=config.damping_constant,
+            rotational_damping_constant=config.damping_constant,
+            time_step=dt,
+        )
+    sim.finalize()
+    stepper = ea.PositionVerlet()
+    t = np.float64(0.0)
+    for _ in range(20):  # numba compilation
+        t = stepper.step(sim, t, np.float64(dt))
+    started = time.perf_counter()
+    for _ in range(steps):
+        t = stepper.step(sim, t, np.float64(dt))
+    wall = time.perf_counter() - started
+    return {
+        "code": "pyelastica",
+        "version": ea.__version__ if hasattr(ea, "__version__") else "1.0",
+        "device": "cpu",
+        "card": platform.processor() or "cpu",
+        "world_count": rod_count,
+        "element_count": n,
+        "dt": dt,
+        "steps": steps,
+        "wall_s": wall,
+        "element_steps_per_s": steps * n * rod_count / wall,
+        "world_seconds_per_s": steps * dt * rod_count / wall,
+    }
+
+
+def device_name(device: str) -> str:
+    wp = warp()
+    d = wp.get_device(device)
+    return d.name if device.startswith("cuda") else (platform.processor() or "cpu")
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cpu", help="cpu, cuda:0 or 'all' (default cpu)")
+    parser.add_argument("--worlds", default=None, help="comma-separated world counts")
+    parser.add_argument("--element-steps", type=float, default=3e7, help="work per configuration (default 3e7)")
+    parser.add_argument("--no-peer", action="store_true", help="skip PyElastica")
+    args = parser.parse_args(argv)
+    devices = ["cpu", "cuda:0"] if args.device == "all" else [resolve_device(args.device)]
+    peer = {}
+    if not args.no_peer:
+        for count, steps in ((1, 4000), (64, 400)):
+            row = pyelastica_throughput(count, steps=steps)
+            if row is None:
+                print(json.dumps({"code": "pyelastica", "skipped": "pip install pyelastica==1.0.0"}))
+                break
+            peer[count] = row
+            print(json.dumps(row), flush=True)
+    for device in devices:
+        cuda = device.startswith("cuda")
+        worlds = (
+            [int(w) for w in args.worlds.split(",")]
+            if args.worlds
+            else ([1, 64, 1024, 4096, 16384, 65536] if cuda else [1, 64, 1024, 4096])
+        )
+        for w in worlds:
+            target = args.element_steps * (30 if cuda else 1)
+            chunk = 50 if cuda else int(min(500, max(5, target / (4 * 40 * w))))  # >= 2 calls of 2 launches
+            row = softsim_throughput(w, device, target_element_steps=target, chunk=chunk)
+            if w in peer and not cuda:
+                row["pyelastica_element_steps_per_s"] = peer[w]["element_steps_per_s"]
+                row["ratio_vs_pyelastica"] = row["element_steps_per_s"] / peer[w]["element_steps_per_s"]
+            print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
