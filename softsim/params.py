@@ -75,7 +75,7 @@ def per_world(
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
         bracket = "(" if low_open else "["
         raise ValueError(
-            f"{name}[{', '.join(map(str, idx))}] = {a[idx]!r} {unit} is outside the allowed range "
+            f"{name}[{', '.join(map(str, idx))}] = {float(a[idx])!r} {unit} is outside the allowed range "
             f"{bracket}{low}, {high}] {unit}"
         )
     return a

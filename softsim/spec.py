@@ -63,7 +63,7 @@ class Spec:
         if bad.any():
             row, col = np.argwhere(bad)[0]
             raise ValueError(
-                f"{what} {self.names[col]} = {flat[row, col]!r} {self.units[col]} is outside the allowed "
+                f"{what} {self.names[col]} = {float(flat[row, col])!r} {self.units[col]} is outside the allowed "
                 f"range [{self.low[col]}, {self.high[col]}] {self.units[col]}"
             )
         return a
