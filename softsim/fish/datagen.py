@@ -1,0 +1,55 @@
+"""Registers the fish with :mod:`softsim.datagen` (imported lazily by ``softsim.datagen.get_robot``).
+
+Episodes are generated in open water (``tank_bounds=None``): a random gait swims several metres per
+episode and would otherwise spend much of it pressed against the tank walls, which the observation cannot
+explain. Scenes add the tank and its obstacles.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from softsim.datagen import RobotEntry, register_robot
+from softsim.fish.config import FishConfig
+from softsim.fish.observe import ACT_SPEC, OBS_SPEC
+from softsim.fish.plant import DEFAULT_CONTROL_DT, FishPlant
+
+DATAGEN_CONFIG = FishConfig(tank_bounds=None)
+"""The fish that synthetic episodes use: the default fish in open water."""
+
+PARAMETER_RANGES = {
+    "head_drag_coefficient": (1.2, 1.5),  # around the calibrated 1.5, inside 0.3-1.5 (models.md 2.3) [guess]
+    "joint1_stiffness": (0.45, 0.75),  # +-25 % around 0.6 N m/rad [guess]
+    "joint2_stiffness": (0.135, 0.225),  # +-25 % around 0.18 N m/rad [guess]
+    "servo_time_constant": (0.02, 0.05),  # s, hobby servos [guess] (models.md 2.1: about 30 ms)
+    "servo_rate_limit": (5.0, 10.0),  # rad/s, models.md 2.1 [guess]
+    "crossflow_coefficient": (1.0, 2.0),  # models.md 2.3 [guess]
+    "skin_friction_coefficient": (0.0036, 0.0070),  # laminar to turbulent at Re = 1.35e5, models.md 2.3
+    "added_mass_coefficient": (0.8, 1.0),  # EBT thrust level needs calibration, models.md 2.5 [guess]
+}
+"""Domain randomisation: each episode draws every parameter uniformly from its range."""
+
+
+def make_plant(world_count: int, parameters: dict[str, np.ndarray], seed: int, device: str | None) -> FishPlant:
+    """A batched fish plant with one drawn parameter set per world (the registry's ``make_plant``)."""
+    return FishPlant(
+        DATAGEN_CONFIG,
+        world_count=world_count,
+        device=device,
+        seed=seed,
+        control_dt=DEFAULT_CONTROL_DT,
+        **{name: np.asarray(value, dtype=np.float64) for name, value in parameters.items()},
+    )
+
+
+ENTRY = RobotEntry(
+    name="fish",
+    obs_spec=OBS_SPEC,
+    act_spec=ACT_SPEC,
+    control_dt=DEFAULT_CONTROL_DT,
+    parameter_ranges=PARAMETER_RANGES,
+    make_plant=make_plant,
+)
+"""The fish's registry entry."""
+
+register_robot(ENTRY)
