@@ -1,0 +1,564 @@
+"""Synthetic training data: a registry of robots, excitation inputs and batched, resumable rollouts.
+
+A robot package registers a :class:`RobotEntry` on import (``softsim.arm.datagen`` and so on, listed in
+``_ROBOT_MODULES`` and imported only when that robot is asked for). :func:`generate` then rolls out
+``world_count`` randomised worlds at a time and appends the episodes to a :mod:`softsim.datasets` store.
+
+Reproducibility contract: episode ``i`` draws its physical parameters and its excitation from
+``np.random.SeedSequence([seed, i])`` alone, and the worlds are batched on fixed boundaries
+(episodes ``[k B, (k + 1) B)`` share a plant, seeded from ``(seed, k B)``). A fresh run and a run resumed
+after an interruption therefore write the same store, episode by episode, for the same arguments.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from softsim.params import check_positive
+from softsim.spec import Spec
+
+# Robot name -> module that registers it on import. Kept here so `softsim datagen fish` works without
+# importing every robot package up front.
+_ROBOT_MODULES = {
+    "arm": "softsim.arm.datagen",
+    "fish": "softsim.fish.datagen",
+    "cockroach": "softsim.cockroach.datagen",
+}
+
+EXCITATION_KINDS = ("smooth", "steps", "chirp")
+"""Input families :func:`excitation` draws from, one per action component and episode."""
+
+_REGISTRY: dict[str, RobotEntry] = {}
+
+
+class Plant(Protocol):
+    """What a robot entry's ``make_plant`` returns: B worlds stepped together, numpy in and out."""
+
+    def reset(self) -> np.ndarray:
+        """Reset every world; return observations (B, obs_dim)."""
+        ...
+
+    def step(self, act: np.ndarray) -> np.ndarray:
+        """Apply actions (B, act_dim) for one control period; return observations (B, obs_dim)."""
+        ...
+
+
+@dataclass(frozen=True, kw_only=True)
+class StateMap:
+    """How stored observations become the states a learned model predicts.
+
+    A state map must be causal: the state at row ``k`` may use observations ``k - lag .. k`` only, so a
+    controller can compute the current state online from the latest ``lag + 1`` observations.
+
+    Attributes:
+        name: identifies the map in checkpoints, e.g. ``"identity"`` or ``"arm_tip_velocity_capstan"``.
+        from_obs: ``(obs_seq (T, obs_dim), dt [s]) -> states (T - lag, n)``; row ``j`` of the result is
+            the state at observation row ``j + lag``.
+        names: one name per state component.
+        lag: observations consumed before the first state (0 for the identity, 1 for a backward
+            finite difference).
+    """
+
+    name: str
+    from_obs: Callable[[np.ndarray, float], np.ndarray]
+    names: tuple[str, ...]
+    lag: int = 0
+
+    def __post_init__(self):
+        if not self.name:
+            raise ValueError("StateMap.name must be a non-empty string")
+        if not callable(self.from_obs):
+            raise ValueError("StateMap.from_obs must be callable (obs_seq, dt) -> states")
+        if len(self.names) == 0:
+            raise ValueError("StateMap.names must name at least one state component")
+        if isinstance(self.lag, bool) or not isinstance(self.lag, int) or self.lag < 0:
+            raise ValueError(f"StateMap.lag must be an integer >= 0, got {self.lag!r}")
+
+    @classmethod
+    def identity(cls, obs_spec: Spec) -> StateMap:
+        """The default map: the state is the observation."""
+        return cls(name="identity", from_obs=_identity, names=tuple(obs_spec.names))
+
+    @property
+    def dim(self) -> int:
+        """Number of state components n."""
+        return len(self.names)
+
+    def __call__(self, obs_seq, dt: float) -> np.ndarray:
+        """Map one episode's observations (T, obs_dim) to states (T - lag, n), checking the result.
+
+        Raises:
+            ValueError: if the result has the wrong shape or is not finite.
+        """
+        obs_seq = np.asarray(obs_seq, dtype=np.float64)
+        states = np.asarray(self.from_obs(obs_seq, float(dt)), dtype=np.float64)
+        want = (max(obs_seq.shape[0] - self.lag, 0), self.dim)
+        if states.shape != want:
+            raise ValueError(
+                f"state map {self.name!r} returned shape {states.shape} for {obs_seq.shape[0]} "
+                f"observations; expected {want}"
+            )
+        if not np.isfinite(states).all():
+            raise ValueError(f"state map {self.name!r} returned non-finite states")
+        return states
+
+
+def _identity(obs_seq: np.ndarray, dt: float) -> np.ndarray:
+    return obs_seq
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotEntry:
+    """Everything :func:`generate` needs to know about one robot.
+
+    Attributes:
+        name: registry key, e.g. ``"arm"``.
+        obs_spec: observation spec of the plant (what a lab measures).
+        act_spec: action spec; its bounds must be finite, excitation stays inside them.
+        control_dt: control period [s] between two stored rows.
+        parameter_ranges: name -> (low, high) for domain randomisation; each episode draws every
+            parameter uniformly from its range and ``make_plant`` receives the draws.
+        make_plant: ``(world_count, parameters: dict[str, np.ndarray (world_count,)], seed, device) ->``
+            :class:`Plant`.
+        act_rate_limit: largest rate of change of each action component [action unit/s], a scalar or
+            one value per component; ``None`` for no limit.
+        excitation_hold: range (shortest, longest) [s] of the hold times of steps and knots and of the
+            half periods of chirps; ``None`` means (5, 50) control periods (a guess: wide enough to
+            excite both the fast and the slow modes of a plant whose control period resolves them).
+        state_map: how observations become model states (see :class:`StateMap`); ``None`` means the
+            identity.
+    """
+
+    name: str
+    obs_spec: Spec
+    act_spec: Spec
+    control_dt: float
+    parameter_ranges: Mapping[str, tuple[float, float]]
+    make_plant: Callable[..., Plant]
+    act_rate_limit: float | tuple[float, ...] | None = None
+    excitation_hold: tuple[float, float] | None = None
+    state_map: StateMap | None = field(default=None)
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"RobotEntry.name must be a non-empty string, got {self.name!r}")
+        for f in ("obs_spec", "act_spec"):
+            if not isinstance(getattr(self, f), Spec):
+                raise ValueError(f"RobotEntry.{f} must be a softsim.spec.Spec")
+        check_positive("RobotEntry.control_dt", self.control_dt, "s")
+        for key, bounds in self.parameter_ranges.items():
+            lo, hi = (float(b) for b in bounds)
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                raise ValueError(f"RobotEntry.parameter_ranges[{key!r}] = {bounds!r} must be finite with low <= high")
+        if not callable(self.make_plant):
+            raise ValueError("RobotEntry.make_plant must be callable")
+        _act_bounds(self.act_spec)
+        if self.act_rate_limit is not None:
+            _rate_limit_array(self.act_rate_limit, self.act_spec)
+        if self.excitation_hold is not None:
+            _hold_range(self.excitation_hold, self.control_dt)
+        if self.state_map is not None and not isinstance(self.state_map, StateMap):
+            raise ValueError("RobotEntry.state_map must be a StateMap or None")
+
+    @property
+    def states(self) -> StateMap:
+        """The entry's state map, or the identity over the observations."""
+        return self.state_map if self.state_map is not None else StateMap.identity(self.obs_spec)
+
+
+# ---------------------------------------------------------------------------------------------- registry
+
+
+def register_robot(entry: RobotEntry, *, replace: bool = False) -> None:
+    """Add a robot to the registry (robot packages call this on import).
+
+    Raises:
+        ValueError: if a different entry of that name is registered and ``replace`` is false.
+    """
+    if not isinstance(entry, RobotEntry):
+        raise ValueError(f"register_robot expects a RobotEntry, got {type(entry).__name__}")
+    old = _REGISTRY.get(entry.name)
+    if old is not None and old is not entry and not replace:
+        raise ValueError(f"robot {entry.name!r} is already registered; pass replace=True to replace it")
+    _REGISTRY[entry.name] = entry
+
+
+def _module_available(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:  # a parent package is missing
+        return False
+
+
+def robot_names() -> list[str]:
+    """Names of the registered robots and of those whose registering module is installed."""
+    lazy = {name for name, module in _ROBOT_MODULES.items() if _module_available(module)}
+    return sorted(set(_REGISTRY) | lazy)
+
+
+def get_robot(name: str) -> RobotEntry:
+    """Return the entry of robot ``name``, importing its package's datagen module on first use.
+
+    Raises:
+        ValueError: if no such robot is registered or installed, listing the known robots.
+    """
+    if name in _REGISTRY:
+        return _REGISTRY[name]
+    module = _ROBOT_MODULES.get(name)
+    if module is None:
+        raise ValueError(f"unknown robot {name!r}; known robots: {', '.join(robot_names()) or 'none'}")
+    try:
+        importlib.import_module(module)
+    except ModuleNotFoundError as err:
+        if err.name is not None and module.startswith(err.name):
+            raise ValueError(
+                f"robot {name!r} is not installed (no module {module}); known robots: "
+                f"{', '.join(robot_names()) or 'none'}"
+            ) from None
+        raise
+    if name not in _REGISTRY:
+        raise ValueError(f"module {module} did not register robot {name!r}")
+    return _REGISTRY[name]
+
+
+# -------------------------------------------------------------------------------------------- excitation
+
+
+def _act_bounds(act_spec: Spec) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = act_spec.low_array, act_spec.high_array
+    bad = ~(np.isfinite(lo) & np.isfinite(hi))
+    if bad.any():
+        j = int(np.argmax(bad))
+        raise ValueError(
+            f"action {act_spec.names[j]} needs finite bounds for excitation, got [{lo[j]}, {hi[j]}] {act_spec.units[j]}"
+        )
+    return lo, hi
+
+
+def _rate_limit_array(rate_limit, act_spec: Spec) -> np.ndarray:
+    r = np.asarray(rate_limit, dtype=np.float64)
+    if r.shape not in ((), (act_spec.dim,)) or not (np.isfinite(r) & (r > 0)).all():
+        raise ValueError(
+            f"act_rate_limit = {rate_limit!r} must be > 0 and finite [action unit/s], one value or {act_spec.dim}"
+        )
+    return np.broadcast_to(r, (act_spec.dim,))
+
+
+def _hold_range(hold, dt: float) -> tuple[float, float]:
+    lo, hi = (float(h) for h in hold)
+    if not (math.isfinite(lo) and math.isfinite(hi) and dt <= lo <= hi):
+        raise ValueError(f"excitation_hold = {hold!r} s must satisfy control_dt ({dt} s) <= shortest <= longest")
+    return lo, hi
+
+
+def _hold_steps(rng: np.random.Generator, step_count: int, hold_steps: tuple[int, int]) -> np.ndarray:
+    """Random segment boundaries 0 = b0 < b1 < ... >= step_count with lengths in hold_steps."""
+    lengths = rng.integers(hold_steps[0], hold_steps[1] + 1, size=step_count // hold_steps[0] + 2)
+    return np.concatenate([[0], np.cumsum(lengths)])
+
+
+def _signal(
+    kind: str,
+    rng: np.random.Generator,
+    step_count: int,
+    dt: float,
+    lo: float,
+    hi: float,
+    hold_steps: tuple[int, int],
+) -> np.ndarray:
+    k = np.arange(step_count)
+    if kind == "steps":  # piecewise constant levels, uniform in the bounds
+        edges = _hold_steps(rng, step_count, hold_steps)
+        levels = rng.uniform(lo, hi, size=edges.shape[0])
+        return levels[np.searchsorted(edges, k, side="right") - 1]
+    if kind == "smooth":  # random knots joined by smoothstep: C1, and inside the bounds (convex blend)
+        edges = _hold_steps(rng, step_count, hold_steps)
+        knots = rng.uniform(lo, hi, size=edges.shape[0] + 1)
+        seg = np.searchsorted(edges, k, side="right") - 1
+        tau = (k - edges[seg]) / (edges[seg + 1] - edges[seg])
+        s = tau * tau * (3.0 - 2.0 * tau)
+        return knots[seg] + (knots[seg + 1] - knots[seg]) * s
+    if kind == "chirp":  # linear sweep between the hold range's half-period frequencies
+        half = 0.5 * (hi - lo)
+        amp = half * rng.uniform(0.3, 1.0)
+        centre = rng.uniform(lo + amp, hi - amp)
+        f_slow, f_fast = 0.5 / (hold_steps[1] * dt), 0.5 / (hold_steps[0] * dt)
+        f0, f1 = (f_slow, f_fast) if rng.random() < 0.5 else (f_fast, f_slow)
+        t = k * dt
+        duration = max(step_count * dt, dt)
+        phase = rng.uniform(0.0, 2.0 * np.pi) + 2.0 * np.pi * (f0 * t + 0.5 * (f1 - f0) * t * t / duration)
+        return np.clip(centre + amp * np.sin(phase), lo, hi)  # clip only removes rounding at the bounds
+    raise ValueError(f"excitation kind must be one of {EXCITATION_KINDS}, got {kind!r}")
+
+
+def rate_limit(u: np.ndarray, rate: np.ndarray, dt: float) -> np.ndarray:
+    """Slew-rate limit sequences ``u (..., T, m)``: successive samples move at most ``rate * dt``.
+
+    Each sample moves from the previous output toward the target, so outputs stay inside any box the
+    targets lie in. The first sample is kept.
+    """
+    u = np.asarray(u, dtype=np.float64)
+    out = np.empty_like(u)
+    out[..., 0, :] = u[..., 0, :]
+    step = np.asarray(rate, dtype=np.float64) * dt
+    for k in range(1, u.shape[-2]):
+        out[..., k, :] = out[..., k - 1, :] + np.clip(u[..., k, :] - out[..., k - 1, :], -step, step)
+    return out
+
+
+def excitation(
+    act_spec: Spec,
+    *,
+    step_count: int,
+    dt: float,
+    rng: np.random.Generator,
+    kinds: Sequence[str] = EXCITATION_KINDS,
+    hold: tuple[float, float] | None = None,
+    act_rate_limit=None,
+) -> np.ndarray:
+    """Draw one episode's input sequence (step_count, act_dim) inside the action bounds.
+
+    Each action component gets one family from ``kinds``, chosen with ``rng``: ``"smooth"`` (random
+    levels joined by smoothstep curves), ``"steps"`` (random levels held for random times) or ``"chirp"``
+    (a sine sweeping between the slow and the fast end of ``hold``).
+
+    Args:
+        act_spec: action spec with finite bounds.
+        step_count: number of samples.
+        dt: control period [s].
+        rng: the only source of randomness.
+        kinds: families to choose from.
+        hold: (shortest, longest) hold time [s]; ``None`` means (5 dt, 50 dt).
+        act_rate_limit: optional rate limit [action unit/s], scalar or per component.
+
+    Raises:
+        ValueError: on infinite bounds, a bad kind, hold range or rate limit.
+    """
+    dt = check_positive("dt", dt, "s")
+    if isinstance(step_count, bool) or not isinstance(step_count, int | np.integer) or step_count < 1:
+        raise ValueError(f"step_count must be an integer >= 1, got {step_count!r}")
+    lo, hi = _act_bounds(act_spec)
+    h_lo, h_hi = _hold_range(hold, dt) if hold is not None else (5 * dt, 50 * dt)
+    hold_steps = (max(1, round(h_lo / dt)), max(1, round(h_hi / dt)))
+    bad = [k for k in kinds if k not in EXCITATION_KINDS]
+    if bad or not kinds:
+        raise ValueError(f"excitation kinds must be a non-empty subset of {EXCITATION_KINDS}, got {kinds!r}")
+    u = np.empty((step_count, act_spec.dim))
+    for j in range(act_spec.dim):
+        kind = kinds[int(rng.integers(len(kinds)))]
+        u[:, j] = _signal(kind, rng, step_count, dt, lo[j], hi[j], hold_steps)
+    if act_rate_limit is not None:
+        u = rate_limit(u, _rate_limit_array(act_rate_limit, act_spec), dt)
+    return u
+
+
+# ------------------------------------------------------------------------------------------ generation
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """The seed stored with episode ``index`` of a run seeded ``seed`` (a 32-bit draw of their sequence)."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+def _draw_episode(entry: RobotEntry, seed: int, index: int, step_count: int):
+    rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
+    params = {name: float(rng.uniform(lo, hi)) for name, (lo, hi) in sorted(entry.parameter_ranges.items())}
+    act = excitation(
+        entry.act_spec,
+        step_count=step_count,
+        dt=entry.control_dt,
+        rng=rng,
+        hold=entry.excitation_hold,
+        act_rate_limit=entry.act_rate_limit,
+    )
+    return params, act
+
+
+def _check_count(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def generate(
+    robot: str | RobotEntry,
+    *,
+    episodes: int,
+    seconds: float,
+    out,
+    device: str | None = None,
+    seed: int = 0,
+    world_count: int = 64,
+    progress: bool = True,
+) -> dict:
+    """Roll out randomised episodes of ``robot`` and append them to the store at ``out``.
+
+    Every episode has ``round(seconds / control_dt) + 1`` rows at ``t = 0, dt, ...``; row ``k`` is the
+    observation then and the action applied next (see :mod:`softsim.datasets`). If the store exists it
+    must hold the first episodes of this very run (same robot, seed and length); generation continues
+    after them, so an interrupted run is resumed by running it again.
+
+    Args:
+        robot: registered robot name or an entry.
+        episodes: total number of episodes the store should hold.
+        seconds: simulated time per episode [s].
+        out: store directory (created if missing).
+        device: Warp device (see :func:`softsim.device.resolve_device`).
+        seed: run seed; episode ``i`` is drawn from ``(seed, i)``.
+        world_count: episodes simulated together in one batched plant.
+        progress: show a tqdm progress bar on stderr and print the throughput at the end.
+
+    Returns:
+        ``{"episodes": generated now, "total": in the store, "wall_s", "episodes_per_s",
+        "sim_seconds_per_wall_s"}``.
+
+    Raises:
+        ValueError: on bad arguments, a store of another robot or run, or observations outside the spec.
+    """
+    from tqdm import tqdm
+
+    from softsim.datasets import DatasetStore
+    from softsim.device import resolve_device
+
+    entry = robot if isinstance(robot, RobotEntry) else get_robot(robot)
+    episodes = _check_count("episodes", episodes)
+    world_count = _check_count("world_count", world_count)
+    seconds = check_positive("seconds", seconds, "s")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    dt = entry.control_dt
+    step_count = round(seconds / dt)
+    if step_count < 1:
+        raise ValueError(f"seconds = {seconds} s is shorter than one control period ({dt} s)")
+    row_count = step_count + 1
+    device = resolve_device(device)
+
+    out = Path(out)
+    if out.exists():
+        store = DatasetStore.open(out)
+        _check_resumable(store, entry, seed, row_count)
+    else:
+        store = DatasetStore.create(out, robot=entry.name, obs_spec=entry.obs_spec, act_spec=entry.act_spec)
+    done = len(store)
+    t = np.arange(row_count) * dt
+    start_time = time.perf_counter()
+    bar = tqdm(
+        total=episodes,
+        initial=min(done, episodes),
+        unit="episode",
+        disable=not progress,
+        desc=f"datagen {entry.name}",
+    )
+    # Batches start at multiples of world_count, whatever is already stored, so that a world's batch
+    # mates (and the plant seed they share) are the same in a fresh and in a resumed run.
+    for first in range((done // world_count) * world_count, episodes, world_count):
+        batch = list(range(first, min(first + world_count, episodes)))
+        draws = [_draw_episode(entry, seed, i, row_count) for i in batch]
+        params = {name: np.array([d[0][name] for d in draws]) for name in sorted(entry.parameter_ranges)}
+        act = np.stack([d[1] for d in draws])  # (B, T, act_dim)
+        plant = entry.make_plant(
+            len(batch), params, int(np.random.SeedSequence([seed, first, 1]).generate_state(1)[0]), device
+        )
+        obs = np.empty((len(batch), row_count, entry.obs_spec.dim))
+        obs[:, 0] = _plant_obs(plant.reset(), len(batch), entry, "reset")
+        for k in range(step_count):
+            obs[:, k + 1] = _plant_obs(plant.step(act[:, k]), len(batch), entry, "step")
+        plant.step(act[:, step_count])  # the last stored action is applied too; its outcome is not stored
+        store.append_episodes(
+            [
+                dict(
+                    obs=obs[b],
+                    act=act[b],
+                    t=t,
+                    source="sim",
+                    dt=dt,
+                    parameters=draws[b][0],
+                    seed=episode_seed(seed, i),
+                )
+                for b, i in enumerate(batch)
+                if i >= done
+            ]
+        )
+        bar.update(sum(i >= done for i in batch))
+    bar.close()
+    wall = time.perf_counter() - start_time
+    made = max(episodes - done, 0)
+    stats = {
+        "episodes": made,
+        "total": len(store),
+        "wall_s": wall,
+        "episodes_per_s": made / wall if wall > 0 else math.inf,
+        "sim_seconds_per_wall_s": made * step_count * dt / wall if wall > 0 else math.inf,
+    }
+    if progress:
+        print(
+            f"{made} episodes generated ({stats['total']} in {out}) in {wall:.2f} s: "
+            f"{stats['episodes_per_s']:.2f} episodes/s, {stats['sim_seconds_per_wall_s']:.1f} simulated s per wall s"
+        )
+    return stats
+
+
+def _plant_obs(obs, batch: int, entry: RobotEntry, what: str) -> np.ndarray:
+    obs = np.asarray(obs, dtype=np.float64)
+    if obs.shape != (batch, entry.obs_spec.dim):
+        raise ValueError(
+            f"robot {entry.name!r}: plant.{what}() returned shape {obs.shape}, expected ({batch}, {entry.obs_spec.dim})"
+        )
+    return entry.obs_spec.check(obs, f"robot {entry.name!r} plant.{what}() observation")
+
+
+def _check_resumable(store, entry: RobotEntry, seed: int, row_count: int) -> None:
+    if (store.robot, store.obs_spec, store.act_spec) != (entry.name, entry.obs_spec, entry.act_spec):
+        raise ValueError(
+            f"{store.path} holds robot {store.robot!r} with other specs; cannot continue it with robot {entry.name!r}"
+        )
+    for i in range(len(store)):
+        m = store.metadata(i)
+        if m["seed"] != episode_seed(seed, i) or m["length"] != row_count or m["source"] != "sim":
+            raise ValueError(
+                f"{store.path} episode {i} was not written by this run (seed {seed}, "
+                f"{row_count} rows); use another --out or the original arguments"
+            )
+
+
+def add_cli(sub) -> None:
+    """Register ``softsim datagen ROBOT --episodes N --seconds T --out PATH``."""
+    p = sub.add_parser(
+        "datagen",
+        help="generate randomised simulated episodes into a dataset store",
+        description=generate.__doc__.splitlines()[0],
+    )
+    p.add_argument("robot", help="robot name (known: " + ", ".join(sorted(set(_ROBOT_MODULES) | set(_REGISTRY))) + ")")
+    p.add_argument("--episodes", type=int, required=True, help="total episodes the store should hold")
+    p.add_argument("--seconds", type=float, required=True, help="simulated seconds per episode")
+    p.add_argument("--out", required=True, help="dataset store directory (resumed if it exists)")
+    p.add_argument(
+        "--device",
+        default=None,
+        help="Warp device: cpu, cuda, cuda:N (default: $SOFTSIM_DEVICE, else cuda:0 if present, else cpu)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    p.add_argument("--world-count", type=int, default=64, help="episodes simulated together (default 64)")
+    p.set_defaults(func=_run_cli)
+
+
+def _run_cli(args) -> int:
+    generate(
+        args.robot,
+        episodes=args.episodes,
+        seconds=args.seconds,
+        out=args.out,
+        device=args.device,
+        seed=args.seed,
+        world_count=args.world_count,
+    )
+    return 0

@@ -1,0 +1,575 @@
+"""The on-disk trajectory store shared by data generation, recording of real sessions and training.
+
+A store is a zarr 3 group in a local directory::
+
+    STORE/
+      zarr.json              root attributes: schema version, robot, observation and action specs
+      data/obs               (T_total, obs_dim)  observations, episodes one after another
+      data/act               (T_total, act_dim)  actions; act[k] is applied from t[k] to t[k + 1]
+      data/t                 (T_total,)          time since the start of the episode [s]
+      meta/episode_ends      (episode_count,)    exclusive end row of each episode in data/*
+      meta/index.json        the commit record: per-episode end row and metadata
+
+Row ``k`` of an episode holds the observation measured at ``t[k]`` and the action applied right after it,
+so the transitions are ``(obs[k], act[k]) -> obs[k + 1]`` for ``k < T - 1``.
+
+Appending is atomic per call. The arrays are written first (each zarr chunk and metadata file is itself
+replaced atomically by zarr's local store), then ``meta/episode_ends``, and last ``meta/index.json`` is
+written to a temporary file and moved over the old one with ``os.replace``. The index is the only
+authority on what is committed: rows or ``episode_ends`` entries past the last committed episode are
+left-overs of an interrupted append, ignored by readers and overwritten by the next append. A writer
+killed at any point (SIGKILL included) therefore leaves a store that opens and holds every episode whose
+append returned. Durability across a power loss or an OS crash is not claimed (nothing is fsync'ed).
+One writer at a time; readers may open the store while it is written and see the episodes committed
+when they opened it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import uuid
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from softsim.params import check_positive, check_scalar
+from softsim.spec import Spec
+
+SCHEMA_VERSION = 1
+"""Version of the layout above; a store of another version is refused on open."""
+
+SOURCES = ("sim", "real")
+"""Where an episode comes from: the simulator or a physical robot (through a bridge)."""
+
+_ROOT_KEY = "softsim_dataset"
+_INDEX_NAME = "index.json"
+_RECORD_KEYS = frozenset({"end", "source", "robot", "dt", "parameters", "seed", "software_version"})
+_CHUNK_ROWS = 4096  # rows per chunk: 4096 x 16 float32 = 256 KiB, a good size for local disks
+
+
+class DatasetError(ValueError):
+    """A store that cannot be used: missing, of another schema version or layout, or corrupt."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Episode:
+    """One trajectory read back from a store.
+
+    Attributes:
+        index: position of the episode in the store it was read from.
+        obs: observations, shape (T, obs_dim), in the units of the store's observation spec.
+        act: actions, shape (T, act_dim); ``act[k]`` is applied from ``t[k]`` to ``t[k + 1]``.
+        t: time since the start of the episode [s], shape (T,).
+        source: ``"sim"`` or ``"real"``.
+        robot: robot name, equal to the store's.
+        dt: control period [s].
+        parameters: physical parameters of this episode (domain randomisation draws), name -> value.
+        seed: seed that produced the episode, or ``None`` (recordings of a real robot).
+        software_version: ``softsim.__version__`` of the writer.
+    """
+
+    index: int
+    obs: np.ndarray = field(repr=False)
+    act: np.ndarray = field(repr=False)
+    t: np.ndarray = field(repr=False)
+    source: str
+    robot: str
+    dt: float
+    parameters: dict[str, float] = field(default_factory=dict)
+    seed: int | None = None
+    software_version: str = ""
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+def _spec_to_json(spec: Spec) -> dict:
+    # JSON has no infinity: unbounded components are stored as the strings "inf" / "-inf".
+    def enc(values):
+        return [float(v) if math.isfinite(v) else str(float(v)) for v in values]
+
+    return {
+        "names": list(spec.names),
+        "units": list(spec.units),
+        "low": enc(spec.low),
+        "high": enc(spec.high),
+    }
+
+
+def _spec_from_json(d, what: str) -> Spec:
+    try:
+        return Spec(
+            names=tuple(str(n) for n in d["names"]),
+            units=tuple(str(u) for u in d["units"]),
+            low=tuple(float(v) for v in d["low"]),
+            high=tuple(float(v) for v in d["high"]),
+        )
+    except (KeyError, TypeError, ValueError) as err:
+        raise DatasetError(f"{what} in the store's attributes is unreadable: {err}") from None
+
+
+def _check_episode(store: DatasetStore, obs, act, t, source, dt, parameters, seed, software_version=None) -> dict:
+    """Validate one episode and return its metadata record (without ``end``)."""
+    obs = store.obs_spec.check(obs, "obs")
+    act = store.act_spec.check(act, "act")
+    t = np.asarray(t, dtype=np.float64)
+    if obs.ndim != 2 or act.ndim != 2 or t.ndim != 1:
+        raise ValueError(
+            f"obs, act, t must have shapes (T, obs_dim), (T, act_dim), (T,); got {obs.shape}, {act.shape}, {t.shape}"
+        )
+    n = t.shape[0]
+    if n < 1 or obs.shape[0] != n or act.shape[0] != n:
+        raise ValueError(
+            f"obs, act and t must have the same number T >= 1 of rows; got {obs.shape[0]}, {act.shape[0]}, {n}"
+        )
+    if not np.isfinite(t).all() or (np.diff(t) <= 0).any():
+        raise ValueError("t must be finite and strictly increasing [s]")
+    if source not in SOURCES:
+        raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+    dt_f = check_positive("dt", dt, "s")
+    params = {str(name): check_scalar(f"parameters[{name!r}]", value, "") for name, value in dict(parameters).items()}
+    if seed is not None:
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+        seed = int(seed)
+    if software_version is None:
+        from softsim import __version__ as software_version
+
+    meta = {
+        "source": source,
+        "robot": store.robot,
+        "dt": dt_f,
+        "parameters": params,
+        "seed": seed,
+        "software_version": str(software_version),
+    }
+    return {"arrays": (obs, act, t), "meta": meta}
+
+
+class DatasetStore:
+    """A directory of episodes in the layout of this module; open one with :meth:`open` or :meth:`create`.
+
+    Attributes:
+        path: the store's directory.
+        robot: robot name shared by every episode.
+        obs_spec: observation spec (names, units, bounds) the episodes were checked against.
+        act_spec: action spec.
+    """
+
+    def __init__(self, group, path: Path, robot: str, obs_spec: Spec, act_spec: Spec, records: list[dict]):
+        # Use create() or open(); this constructor trusts its arguments.
+        self._group = group
+        self.path = path
+        self.robot = robot
+        self.obs_spec = obs_spec
+        self.act_spec = act_spec
+        self._records = records
+
+    # ------------------------------------------------------------------ opening
+
+    @classmethod
+    def create(cls, path, *, robot: str, obs_spec: Spec, act_spec: Spec, dtype="float32") -> DatasetStore:
+        """Create an empty store at ``path`` (a directory that must not exist yet).
+
+        Args:
+            path: directory to create.
+            robot: robot name, e.g. ``"arm"``.
+            obs_spec: observation spec; saved in the store and used to check every appended episode.
+            act_spec: action spec.
+            dtype: storage type of observations and actions, ``"float32"`` (default) or ``"float64"``.
+
+        Raises:
+            FileExistsError: if ``path`` exists.
+            ValueError: on an empty robot name, a non-Spec spec or an unknown dtype.
+        """
+        import zarr
+
+        path = Path(path)
+        if path.exists():
+            raise FileExistsError(f"{path} exists; open it with DatasetStore.open or choose another path")
+        if not isinstance(robot, str) or not robot:
+            raise ValueError(f"robot must be a non-empty string, got {robot!r}")
+        for name, spec in (("obs_spec", obs_spec), ("act_spec", act_spec)):
+            if not isinstance(spec, Spec):
+                raise ValueError(f"{name} must be a softsim.spec.Spec, got {type(spec).__name__}")
+        if np.dtype(dtype) not in (np.float32, np.float64):
+            raise ValueError(f"dtype must be float32 or float64, got {dtype!r}")
+        from softsim import __version__
+
+        root = zarr.open_group(str(path), mode="w-")
+        data, meta = root.create_group("data"), root.create_group("meta")
+        for name, dim in (("obs", obs_spec.dim), ("act", act_spec.dim)):
+            data.create_array(name, shape=(0, dim), chunks=(_CHUNK_ROWS, dim), dtype=dtype)
+        data.create_array("t", shape=(0,), chunks=(_CHUNK_ROWS,), dtype="float64")
+        meta.create_array("episode_ends", shape=(0,), chunks=(_CHUNK_ROWS,), dtype="int64")
+        store = cls(root, path, robot, obs_spec, act_spec, [])
+        store._write_index()
+        # The root attributes go last: a directory without them is not a store, so a create() killed
+        # half-way leaves something open() refuses rather than something that looks valid.
+        root.attrs[_ROOT_KEY] = {
+            "schema_version": SCHEMA_VERSION,
+            "robot": robot,
+            "obs_spec": _spec_to_json(obs_spec),
+            "act_spec": _spec_to_json(act_spec),
+            "created_with": __version__,
+        }
+        return store
+
+    @classmethod
+    def open(cls, path, *, mode: str = "r+") -> DatasetStore:
+        """Open an existing store and check its layout and commit record.
+
+        Args:
+            path: the store's directory.
+            mode: ``"r+"`` (read and append, default) or ``"r"`` (read only).
+
+        Raises:
+            FileNotFoundError: if ``path`` does not exist.
+            DatasetError: if it is not a store of this layout and schema version, or is corrupt.
+        """
+        import zarr
+        from zarr.errors import NodeNotFoundError
+
+        path = Path(path)
+        if mode not in ("r", "r+"):
+            raise ValueError(f"mode must be 'r' or 'r+', got {mode!r}")
+        if not path.exists():
+            raise FileNotFoundError(f"no dataset store at {path}")
+        try:
+            root = zarr.open_group(str(path), mode=mode)
+        except NodeNotFoundError:
+            raise DatasetError(f"{path} is not a zarr group, so not a softsim dataset store") from None
+        except (ValueError, OSError, json.JSONDecodeError) as err:
+            raise DatasetError(f"{path}: the store's metadata is corrupt ({err})") from None
+        info = root.attrs.get(_ROOT_KEY)
+        if not isinstance(info, Mapping):
+            raise DatasetError(f"{path} is a zarr group of another layout: no '{_ROOT_KEY}' attributes")
+        version = info.get("schema_version")
+        if version != SCHEMA_VERSION:
+            raise DatasetError(f"{path} has schema version {version!r}; this softsim reads version {SCHEMA_VERSION}")
+        robot = info.get("robot")
+        if not isinstance(robot, str) or not robot:
+            raise DatasetError(f"{path}: robot name missing from the store's attributes")
+        obs_spec = _spec_from_json(info.get("obs_spec"), "obs_spec")
+        act_spec = _spec_from_json(info.get("act_spec"), "act_spec")
+        try:
+            arrays = {name: root[name] for name in ("data/obs", "data/act", "data/t", "meta/episode_ends")}
+        except (KeyError, NodeNotFoundError, ValueError, OSError) as err:
+            raise DatasetError(f"{path}: layout broken, missing array ({err})") from None
+        expected = {
+            "data/obs": (2, obs_spec.dim),
+            "data/act": (2, act_spec.dim),
+            "data/t": (1, None),
+            "meta/episode_ends": (1, None),
+        }
+        for name, (ndim, dim) in expected.items():
+            shape = arrays[name].shape
+            if len(shape) != ndim or (dim is not None and shape[1] != dim):
+                raise DatasetError(
+                    f"{path}: {name} has shape {shape}, expected {ndim} axes"
+                    + (f" with last axis {dim}" if dim is not None else "")
+                )
+        records = cls._read_index(path)
+        ends = np.array([r["end"] for r in records], dtype=np.int64)
+        if (np.diff(np.concatenate([[0], ends])) < 1).any():
+            raise DatasetError(f"{path}: corrupt index, episode ends are not strictly increasing")
+        total = int(ends[-1]) if len(ends) else 0
+        for name in ("data/obs", "data/act", "data/t"):
+            if arrays[name].shape[0] < total:
+                raise DatasetError(
+                    f"{path}: {name} holds {arrays[name].shape[0]} rows, the index commits "
+                    f"{total}; the store is corrupt"
+                )
+        stored_ends = np.asarray(arrays["meta/episode_ends"][: len(ends)], dtype=np.int64)
+        if stored_ends.shape != ends.shape or (stored_ends != ends).any():
+            raise DatasetError(f"{path}: meta/episode_ends disagrees with {_INDEX_NAME}; the store is corrupt")
+        for r in records:
+            if r.get("robot") != robot or r.get("source") not in SOURCES:
+                raise DatasetError(f"{path}: corrupt episode record {r}")
+        return cls(root, path, robot, obs_spec, act_spec, records)
+
+    @staticmethod
+    def _read_index(path: Path) -> list[dict]:
+        file = path / "meta" / _INDEX_NAME
+        try:
+            doc = json.loads(file.read_text())
+        except FileNotFoundError:
+            raise DatasetError(f"{path}: {file.name} is missing; the store is corrupt") from None
+        except (OSError, ValueError) as err:
+            raise DatasetError(f"{path}: {file.name} is unreadable ({err}); the store is corrupt") from None
+        if not isinstance(doc, dict) or doc.get("schema_version") != SCHEMA_VERSION:
+            got = doc.get("schema_version") if isinstance(doc, dict) else None
+            raise DatasetError(f"{path}: {file.name} has schema version {got!r}, expected {SCHEMA_VERSION}")
+        episodes = doc.get("episodes")
+        if not isinstance(episodes, list) or not all(
+            isinstance(r, dict) and isinstance(r.get("end"), int) and _RECORD_KEYS <= r.keys() for r in episodes
+        ):
+            raise DatasetError(f"{path}: {file.name} has no valid episode list; the store is corrupt")
+        return episodes
+
+    def _write_index(self) -> None:
+        meta_dir = self.path / "meta"
+        doc = {"schema_version": SCHEMA_VERSION, "episodes": self._records}
+        tmp = meta_dir / f".{_INDEX_NAME}.{os.getpid()}.{uuid.uuid4().hex}.partial"
+        # os.open with 0o666 lets the umask decide the permissions, as for zarr's own files.
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(doc, f, separators=(",", ":"), allow_nan=False)
+            os.replace(tmp, meta_dir / _INDEX_NAME)  # the commit point
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    # ------------------------------------------------------------------ writing
+
+    def append_episode(
+        self, obs, act, t, *, source: str, dt: float, parameters: Mapping[str, float], seed: int | None
+    ) -> int:
+        """Append one episode atomically and return its index.
+
+        Args:
+            obs: observations (T, obs_dim), each inside the store's observation spec.
+            act: actions (T, act_dim), each inside the action spec; ``act[k]`` follows ``obs[k]``.
+            t: time since the episode start [s] (T,), strictly increasing.
+            source: ``"sim"`` or ``"real"``.
+            dt: control period [s], > 0.
+            parameters: physical parameters of the episode, name -> finite float.
+            seed: seed that produced the episode, or ``None``.
+
+        Raises:
+            ValueError: on a wrong shape, a value outside its spec, NaN, a bad source, dt or seed.
+        """
+        return self.append_episodes(
+            [dict(obs=obs, act=act, t=t, source=source, dt=dt, parameters=parameters, seed=seed)]
+        )[0]
+
+    def append_episodes(self, episodes: Sequence[Mapping]) -> list[int]:
+        """Append several episodes in one atomic commit (all or none), and return their indices.
+
+        Each item holds the arguments of :meth:`append_episode` by name (``obs``, ``act``, ``t``,
+        ``source``, ``dt``, ``parameters``, ``seed``; optionally ``software_version``, which defaults to
+        this softsim's and is given when copying episodes between stores). One commit rewrites the index
+        once, so a batch is cheaper than the same episodes appended one by one.
+        """
+        if self._group.read_only:
+            raise DatasetError(f"{self.path} was opened read-only")
+        checked = [
+            _check_episode(
+                self,
+                e["obs"],
+                e["act"],
+                e["t"],
+                e["source"],
+                e["dt"],
+                e["parameters"],
+                e["seed"],
+                e.get("software_version"),
+            )
+            for e in episodes
+        ]
+        if not checked:
+            return []
+        start = self._total_rows
+        lengths = [c["arrays"][2].shape[0] for c in checked]
+        ends = start + np.cumsum(lengths)
+        stop = int(ends[-1])
+        for k, name in enumerate(("data/obs", "data/act", "data/t")):
+            arr = self._group[name]
+            arr.resize((stop, *arr.shape[1:]))
+            arr[start:stop] = np.concatenate([c["arrays"][k] for c in checked], axis=0)
+        n = len(self._records)
+        ends_arr = self._group["meta/episode_ends"]
+        ends_arr.resize((n + len(checked),))
+        ends_arr[n:] = ends
+        records = self._records + [{"end": int(e), **c["meta"]} for e, c in zip(ends, checked, strict=True)]
+        old, self._records = self._records, records
+        try:
+            self._write_index()
+        except BaseException:
+            self._records = old
+            raise
+        return list(range(n, len(records)))
+
+    @classmethod
+    def merge(cls, paths: Iterable, out) -> DatasetStore:
+        """Write a new store at ``out`` holding the episodes of ``paths`` in order, metadata kept.
+
+        Raises:
+            DatasetError: if the stores disagree on robot or specs.
+            FileExistsError: if ``out`` exists.
+        """
+        sources = [s if isinstance(s, DatasetStore | DatasetView) else cls.open(s, mode="r") for s in paths]
+        if not sources:
+            raise ValueError("merge needs at least one store")
+        first = sources[0]
+        for s in sources[1:]:
+            if (s.robot, s.obs_spec, s.act_spec) != (first.robot, first.obs_spec, first.act_spec):
+                raise DatasetError(
+                    f"cannot merge {s.path} (robot {s.robot!r}) into a store of {first.path} "
+                    f"(robot {first.robot!r}): robot or observation/action specs differ"
+                )
+        merged = cls.create(
+            out,
+            robot=first.robot,
+            obs_spec=first.obs_spec,
+            act_spec=first.act_spec,
+            dtype=first._storage_dtype,
+        )
+        for s in sources:
+            merged._copy_from(s.episodes())
+        return merged
+
+    def filter(self, source: str, *, out=None) -> DatasetView | DatasetStore:
+        """The episodes of one source: a read-only view, or, with ``out``, a new store written there."""
+        if source not in SOURCES:
+            raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+        view = DatasetView(self, [i for i, r in enumerate(self._records) if r["source"] == source])
+        if out is None:
+            return view
+        new = DatasetStore.create(
+            out, robot=self.robot, obs_spec=self.obs_spec, act_spec=self.act_spec, dtype=self._storage_dtype
+        )
+        new._copy_from(view.episodes())
+        return new
+
+    def _copy_from(self, episodes: Iterable[Episode], batch: int = 256) -> None:
+        # Copies keep every episode's metadata, the writer's software version included.
+        pending = []
+        for e in episodes:
+            pending.append(
+                dict(
+                    obs=e.obs,
+                    act=e.act,
+                    t=e.t,
+                    source=e.source,
+                    dt=e.dt,
+                    parameters=e.parameters,
+                    seed=e.seed,
+                    software_version=e.software_version,
+                )
+            )
+            if len(pending) == batch:
+                self.append_episodes(pending)
+                pending = []
+        self.append_episodes(pending)
+
+    # ------------------------------------------------------------------ reading
+
+    @property
+    def _total_rows(self) -> int:
+        return int(self._records[-1]["end"]) if self._records else 0
+
+    @property
+    def _storage_dtype(self) -> str:
+        return str(self._group["data/obs"].dtype)
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    def metadata(self, i: int) -> dict:
+        """Metadata of episode ``i`` without reading its arrays: ``length`` (rows), ``source``, ``robot``,
+        ``dt``, ``parameters``, ``seed``, ``software_version``."""
+        n = len(self._records)
+        if not -n <= i < n:
+            raise IndexError(f"episode {i} out of range for a store of {n} episodes")
+        i %= n
+        a, b = self._bounds(i)
+        record = {k: v for k, v in self._records[i].items() if k != "end"}
+        return {"length": b - a, **record, "parameters": dict(record["parameters"])}
+
+    def __repr__(self) -> str:
+        return f"DatasetStore({str(self.path)!r}, robot={self.robot!r}, episodes={len(self)})"
+
+    def _bounds(self, i: int) -> tuple[int, int]:
+        return (int(self._records[i - 1]["end"]) if i > 0 else 0), int(self._records[i]["end"])
+
+    def _episode(self, i: int, arrays=None) -> Episode:
+        r = self._records[i]
+        a, b = self._bounds(i)
+        try:
+            if arrays is None:
+                obs, act, t = (self._group[name][a:b] for name in ("data/obs", "data/act", "data/t"))
+            else:
+                obs, act, t = (x[a:b] for x in arrays)
+        except Exception as err:  # a truncated or garbled chunk surfaces here, from any codec
+            raise DatasetError(f"{self.path}: episode {i} cannot be read ({err}); the store is corrupt") from err
+        return Episode(
+            index=i,
+            obs=np.array(obs),
+            act=np.array(act),
+            t=np.array(t),
+            source=r["source"],
+            robot=r["robot"],
+            dt=float(r["dt"]),
+            parameters=dict(r["parameters"]),
+            seed=r["seed"],
+            software_version=r["software_version"],
+        )
+
+    def episode(self, i: int) -> Episode:
+        """Read episode ``i`` (negative counts from the end).
+
+        Raises:
+            IndexError: if ``i`` is out of range.
+            DatasetError: if its chunks cannot be decoded.
+        """
+        n = len(self._records)
+        if not -n <= i < n:
+            raise IndexError(f"episode {i} out of range for a store of {n} episodes")
+        return self._episode(i % n)
+
+    def episodes(self, source: str | None = None) -> Iterator[Episode]:
+        """Iterate over the committed episodes, optionally of one source only.
+
+        The committed rows are read once in full, so iterating a whole store costs one read per array.
+        """
+        if source is not None and source not in SOURCES:
+            raise ValueError(f"source must be one of {SOURCES} or None, got {source!r}")
+        yield from self._iter_indices(
+            [i for i, r in enumerate(self._records) if source is None or r["source"] == source]
+        )
+
+    def _iter_indices(self, indices: Sequence[int]) -> Iterator[Episode]:
+        if not indices:
+            return
+        stop = self._bounds(max(indices))[1]
+        try:
+            arrays = [self._group[name][:stop] for name in ("data/obs", "data/act", "data/t")]
+        except Exception as err:
+            raise DatasetError(f"{self.path}: data cannot be read ({err}); the store is corrupt") from err
+        for i in indices:
+            yield self._episode(i, arrays)
+
+
+class DatasetView:
+    """A read-only selection of a store's episodes (what :meth:`DatasetStore.filter` returns).
+
+    It reads like a store: ``len``, :meth:`episode`, :meth:`episodes`, ``robot``, ``obs_spec``,
+    ``act_spec``; episode ``i`` of the view is episode ``indices[i]`` of the store.
+    """
+
+    def __init__(self, store: DatasetStore, indices: Sequence[int]):
+        self.store = store
+        self.indices = list(indices)
+        self.path = store.path
+        self.robot = store.robot
+        self.obs_spec = store.obs_spec
+        self.act_spec = store.act_spec
+        self._storage_dtype = store._storage_dtype
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def episode(self, i: int) -> Episode:
+        """Read episode ``i`` of the view."""
+        return self.store.episode(self.indices[i])
+
+    def episodes(self, source: str | None = None) -> Iterator[Episode]:
+        """Iterate over the view's episodes, optionally of one source only."""
+        keep = [i for i in self.indices if source is None or self.store._records[i]["source"] == source]
+        yield from self.store._iter_indices(keep)

@@ -1,0 +1,285 @@
+"""Dataset store: round trip, validation, refusals, and atomic appends under faults and SIGKILL."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import softsim
+from softsim.datasets import SCHEMA_VERSION, DatasetError, DatasetStore
+from softsim.spec import Spec
+
+OBS = Spec(names=("x", "v"), units=("m", "m/s"), low=(-2.0, -np.inf), high=(2.0, np.inf))
+ACT = Spec(names=("f",), units=("N",), low=(-1.0,), high=(1.0,))
+
+
+def _episode(i: int, rows: int | None = None):
+    """Deterministic content of episode i (so a reader can check it without the writer)."""
+    rng = np.random.default_rng(i)
+    default_rows = int(rng.integers(5, 40))  # drawn always, so the stream does not depend on ``rows``
+    rows = default_rows if rows is None else rows
+    obs = np.stack([rng.uniform(-2, 2, rows), rng.normal(0, 50, rows)], axis=1)
+    act = rng.uniform(-1, 1, (rows, 1))
+    t = np.arange(rows) * 0.01
+    return obs, act, t
+
+
+def _append(store: DatasetStore, i: int, source: str = "sim", rows: int | None = None) -> int:
+    obs, act, t = _episode(i, rows)
+    return store.append_episode(obs, act, t, source=source, dt=0.01, parameters={"mass": 1.0 + i}, seed=i)
+
+
+def _assert_episode(ep, i: int) -> None:
+    obs, act, t = _episode(i, len(ep))
+    np.testing.assert_array_equal(ep.obs, obs.astype(np.float32))
+    np.testing.assert_array_equal(ep.act, act.astype(np.float32))
+    np.testing.assert_array_equal(ep.t, t)
+    assert ep.parameters == {"mass": 1.0 + i} and ep.seed == i and ep.dt == 0.01
+
+
+@pytest.fixture
+def store(tmp_path):
+    return DatasetStore.create(tmp_path / "s.zarr", robot="toy", obs_spec=OBS, act_spec=ACT)
+
+
+def test_round_trip_keeps_data_metadata_and_specs(store):
+    for i, source in enumerate(("sim", "real", "sim")):
+        assert _append(store, i, source) == i
+    again = DatasetStore.open(store.path, mode="r")
+    assert len(again) == 3 and again.robot == "toy"
+    assert again.obs_spec == OBS and again.act_spec == ACT  # infinite bounds survive JSON
+    for i in range(3):
+        ep = again.episode(i)
+        _assert_episode(ep, i)
+        assert ep.robot == "toy" and ep.software_version == softsim.__version__ and ep.index == i
+    assert [e.source for e in again.episodes()] == ["sim", "real", "sim"]
+    assert [e.index for e in again.episodes("sim")] == [0, 2]
+    assert again.episode(-1).index == 2
+    assert again.metadata(1)["length"] == len(again.episode(1)) and again.metadata(1)["source"] == "real"
+    with pytest.raises(IndexError):
+        again.episode(3)
+    # the documented layout
+    root = store.path
+    assert (root / "data" / "obs").is_dir() and (root / "meta" / "episode_ends").is_dir()
+    import zarr
+
+    ends = zarr.open_group(str(root), mode="r")["meta/episode_ends"][:]
+    np.testing.assert_array_equal(ends, np.cumsum([len(e) for e in again.episodes()]))
+
+
+def test_filter_view_and_copy_and_merge(store, tmp_path):
+    for i, source in enumerate(("sim", "real", "real", "sim")):
+        _append(store, i, source)
+    view = store.filter("real")
+    assert len(view) == 2 and [view.episode(k).index for k in range(2)] == [1, 2]
+    assert [e.index for e in view.episodes()] == [1, 2]
+    copy = store.filter("sim", out=tmp_path / "sim.zarr")
+    assert len(copy) == 2 and all(e.source == "sim" for e in copy.episodes())
+    _assert_episode(copy.episode(1), 3)
+
+    other = DatasetStore.create(tmp_path / "o.zarr", robot="toy", obs_spec=OBS, act_spec=ACT)
+    _append(other, 7, "real")
+    merged = DatasetStore.merge([store.path, other.path], tmp_path / "m.zarr")
+    assert len(merged) == 5
+    _assert_episode(merged.episode(4), 7)
+    assert [e.source for e in merged.episodes()] == ["sim", "real", "real", "sim", "real"]
+
+    alien = DatasetStore.create(tmp_path / "a.zarr", robot="fish", obs_spec=OBS, act_spec=ACT)
+    with pytest.raises(DatasetError, match="robot"):
+        DatasetStore.merge([store.path, alien.path], tmp_path / "bad.zarr")
+
+
+def test_merge_keeps_the_writers_software_version(store, tmp_path, monkeypatch):
+    monkeypatch.setattr(softsim, "__version__", "0.1.0-old")
+    _append(store, 0)
+    monkeypatch.undo()
+    merged = DatasetStore.merge([store.path], tmp_path / "m.zarr")
+    assert merged.episode(0).software_version == "0.1.0-old"
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        (lambda o, a, t: (np.where(np.arange(o.size).reshape(o.shape) == 3, np.nan, o), a, t), "obs v"),
+        (lambda o, a, t: (o, a * 3.0 + 2.0, t), r"act f = .* outside the allowed range \[-1.0, 1.0\]"),
+        (lambda o, a, t: (o[:-1], a, t), "same number"),
+        (lambda o, a, t: (o[:, :1], a, t), "last axis 2"),
+        (lambda o, a, t: (o, a, t[::-1]), "strictly increasing"),
+    ],
+)
+def test_append_rejects_bad_arrays(store, change, match):
+    obs, act, t = change(*_episode(0, 10))
+    with pytest.raises(ValueError, match=match):
+        store.append_episode(obs, act, t, source="sim", dt=0.01, parameters={}, seed=0)
+    assert len(store) == 0
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"source": "lab"}, "source must be one of"),
+        ({"dt": 0.0}, r"dt = 0.0 s is outside the allowed range \(0.0"),
+        ({"dt": float("nan")}, "dt"),
+        ({"parameters": {"mass": float("inf")}}, "parameters\\['mass'\\]"),
+        ({"seed": -1}, "seed"),
+    ],
+)
+def test_append_rejects_bad_metadata(store, kwargs, match):
+    obs, act, t = _episode(0, 10)
+    args = {"source": "sim", "dt": 0.01, "parameters": {"mass": 1.0}, "seed": 0, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        store.append_episode(obs, act, t, **args)
+
+
+def test_create_refuses_existing_path_and_read_only_refuses_appends(store):
+    with pytest.raises(FileExistsError):
+        DatasetStore.create(store.path, robot="toy", obs_spec=OBS, act_spec=ACT)
+    ro = DatasetStore.open(store.path, mode="r")
+    with pytest.raises(DatasetError, match="read-only"):
+        _append(ro, 0)
+
+
+def _rewrite_json(path: Path, edit) -> None:
+    doc = json.loads(path.read_text())
+    edit(doc)
+    path.write_text(json.dumps(doc))
+
+
+@pytest.mark.parametrize(
+    ("damage", "match"),
+    [
+        (
+            lambda p: _rewrite_json(
+                p / "zarr.json", lambda d: d["attributes"]["softsim_dataset"].update(schema_version=SCHEMA_VERSION + 1)
+            ),
+            "schema version 2",
+        ),
+        (lambda p: _rewrite_json(p / "zarr.json", lambda d: d["attributes"].clear()), "another layout"),
+        (lambda p: (p / "meta" / "index.json").write_bytes(b"\x00garbage{"), "index.json is unreadable"),
+        (lambda p: (p / "meta" / "index.json").unlink(), "index.json is missing"),
+        (
+            lambda p: _rewrite_json(p / "meta" / "index.json", lambda d: d["episodes"][-1].update(end=10**6)),
+            "the index commits",
+        ),
+        (
+            lambda p: _rewrite_json(p / "meta" / "index.json", lambda d: d["episodes"].reverse()),
+            "not strictly increasing",
+        ),
+        (lambda p: __import__("shutil").rmtree(p / "data" / "act"), "missing array"),
+        (lambda p: (p / "zarr.json").write_text("{not json"), "corrupt"),
+    ],
+)
+def test_open_refuses_other_versions_layouts_and_corruption(store, damage, match):
+    _append(store, 0)
+    _append(store, 1)
+    damage(store.path)
+    with pytest.raises(DatasetError, match=match):
+        DatasetStore.open(store.path)
+
+
+def test_open_refuses_non_stores(tmp_path):
+    import zarr
+
+    with pytest.raises(FileNotFoundError):
+        DatasetStore.open(tmp_path / "nothing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DatasetError, match="not a zarr group"):
+        DatasetStore.open(tmp_path / "empty")
+    zarr.open_group(str(tmp_path / "plain.zarr"), mode="w").create_array("x", shape=(3,), dtype="f4")
+    with pytest.raises(DatasetError, match="another layout"):
+        DatasetStore.open(tmp_path / "plain.zarr")
+
+
+def test_a_garbled_chunk_is_reported_when_read(store):
+    _append(store, 0, rows=30)
+    chunk = next(p for p in (store.path / "data" / "obs").rglob("*") if p.is_file() and p.name != "zarr.json")
+    chunk.write_bytes(b"\x01" * 7)
+    with pytest.raises(DatasetError, match="episode 0 cannot be read"):
+        DatasetStore.open(store.path).episode(0)
+
+
+def test_an_append_interrupted_before_its_commit_leaves_earlier_episodes(store, monkeypatch):
+    _append(store, 0, rows=30)
+    _append(store, 1, rows=30)
+
+    def fail():
+        raise KeyboardInterrupt  # stands for a kill between the data writes and the commit
+
+    monkeypatch.setattr(store, "_write_index", fail)
+    with pytest.raises(KeyboardInterrupt):
+        _append(store, 2, rows=5000)
+    monkeypatch.undo()
+    assert len(store) == 2  # the writer's own view rolled back too
+    reopened = DatasetStore.open(store.path)
+    assert len(reopened) == 2
+    # the arrays hold left-over rows past the commit; the next append writes over them
+    assert reopened._group["data/obs"].shape[0] > reopened.metadata(-1)["length"] * 2
+    _append(reopened, 3, rows=12)
+    final = DatasetStore.open(store.path, mode="r")
+    assert len(final) == 3
+    for k, i in enumerate((0, 1, 3)):
+        _assert_episode(final.episode(k), i)
+
+
+_WRITER = textwrap.dedent(
+    """
+    import sys
+    import numpy as np
+    sys.path[:0] = [{root!r}, {tests!r}]
+    from test_datasets import OBS, ACT, _append
+    from softsim.datasets import DatasetStore
+    store = DatasetStore.create({path!r}, robot="toy", obs_spec=OBS, act_spec=ACT)
+    i = 0
+    while True:
+        _append(store, i, "real" if i % 3 == 0 else "sim", rows=int(np.random.default_rng(i).integers(2000, 9000)))
+        i += 1
+    """
+)
+
+
+@pytest.mark.parametrize("extra_delay_s", [0.0, 0.137])
+def test_sigkill_mid_append_leaves_every_committed_episode_readable(tmp_path, extra_delay_s):
+    path = tmp_path / "killed.zarr"
+    script = _WRITER.format(
+        root=str(Path(softsim.__file__).parents[1]), tests=str(Path(__file__).parent), path=str(path)
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.PIPE)
+    index = path / "meta" / "index.json"
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:  # wait until a few episodes are committed
+            if proc.poll() is not None:
+                pytest.fail(f"writer exited early: {proc.stderr.read().decode()}")
+            try:
+                if len(json.loads(index.read_text())["episodes"]) >= 4:
+                    break
+            except (FileNotFoundError, ValueError, KeyError):
+                pass
+            time.sleep(0.005)
+        else:
+            pytest.fail("writer committed nothing within 60 s")
+        time.sleep(extra_delay_s)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    store = DatasetStore.open(path)
+    n = len(store)
+    assert n >= 4
+    for i, ep in enumerate(store.episodes()):
+        _assert_episode(ep, i)
+        assert ep.source == ("real" if i % 3 == 0 else "sim")
+    # the killed store stays writable, and the new episode lands after the committed ones
+    _append(store, n, rows=50)
+    again = DatasetStore.open(path, mode="r")
+    assert len(again) == n + 1
+    _assert_episode(again.episode(n), n)
