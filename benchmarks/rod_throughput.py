@@ -139,10 +139,20 @@ def pyelastica_throughput(rod_count: int, *, steps: int) -> dict | None:
     }
 
 
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "cpu"
+
+
 def device_name(device: str) -> str:
     wp = warp()
-    d = wp.get_device(device)
-    return d.name if device.startswith("cuda") else (platform.processor() or "cpu")
+    return wp.get_device(device).name if device.startswith("cuda") else cpu_name()
 
 
 def main(argv=None) -> None:
@@ -155,7 +165,7 @@ def main(argv=None) -> None:
     devices = ["cpu", "cuda:0"] if args.device == "all" else [resolve_device(args.device)]
     peer = {}
     if not args.no_peer:
-        for count, steps in ((1, 4000), (64, 400)):
+        for count, steps in ((1, 10000), (64, 1000)):
             row = pyelastica_throughput(count, steps=steps)
             if row is None:
                 print(json.dumps({"code": "pyelastica", "skipped": "pip install pyelastica==1.0.0"}))
