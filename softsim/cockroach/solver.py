@@ -1,0 +1,96 @@
+"""Fixed-step solver of the cockroach: ``Solver.step(model, state_in, state_out, control, dt)``."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from softsim.cockroach import kernels
+from softsim.cockroach.model import Control, Model, State
+from softsim.device import warp
+
+
+class Solver:
+    """Advances a batch of cockroaches by fixed steps of the model's template (models.md 3.2-3.3).
+
+    One Warp thread per world runs ``substeps`` steps per launch: on Warp's CPU backend a launch costs a
+    few microseconds, several times one step's arithmetic (measured in ``softsim/cockroach/bench.py``).
+
+    Args:
+        model: the model to step; :meth:`step` refuses another.
+    """
+
+    def __init__(self, model: Model):
+        self.model = model
+
+    def step(
+        self, model: Model, state_in: State, state_out: State, control: Control, dt: float, substeps: int = 1
+    ) -> None:
+        """Advance ``substeps`` steps of ``dt`` from ``state_in``, writing only ``state_out``.
+
+        The control is held over all substeps. A stimulus code with no train running starts a train (one
+        stimulus); while the code stays on, trains follow each other back to back.
+
+        Args:
+            model: the solver's model.
+            state_in: state at time t (not modified).
+            state_out: receives the state at t + substeps dt; must not be ``state_in``.
+            control: stimulation (see :meth:`Control.set`).
+            dt: step [s], at most ``model.dt_max``, dividing the train duration.
+            substeps: number of steps to take.
+
+        Raises:
+            ValueError: on a dt above the bound (the message gives it), bad substeps, a foreign model, or
+                ``state_out is state_in``.
+        """
+        if model is not self.model:
+            raise ValueError("this solver was built for another model")
+        dt = model.check_dt(dt)
+        if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) or substeps < 1:
+            raise ValueError(f"substeps = {substeps!r} must be an integer >= 1")
+        if state_out is state_in:
+            raise ValueError("state_out must be a different State from state_in (swap buffers instead)")
+        if model.template == "legged":
+            eval_legged_steps(model, state_in, state_out, control, dt, int(substeps))
+        else:
+            eval_averaged_steps(model, state_in, state_out, control, dt, int(substeps))
+
+
+def eval_legged_steps(model: Model, state_in: State, state_out: State, control: Control, dt: float, substeps: int):
+    """Launch :func:`~softsim.cockroach.kernels.step_legged_kernel`: ``substeps`` LLS steps per world."""
+    wp = warp()
+    wp.launch(
+        kernels.step_legged_kernel,
+        dim=model.world_count,
+        inputs=[
+            model.params,
+            wp.float64(dt),
+            substeps,
+            model.train_steps(dt),
+            *state_in.arrays(),
+            control.stimulus,
+            control.amplitude,
+        ],
+        outputs=state_out.arrays(),
+        device=model.device,
+    )
+
+
+def eval_averaged_steps(model: Model, state_in: State, state_out: State, control: Control, dt: float, substeps: int):
+    """Launch :func:`~softsim.cockroach.kernels.step_averaged_kernel`: ``substeps`` averaged steps per
+    world."""
+    wp = warp()
+    wp.launch(
+        kernels.step_averaged_kernel,
+        dim=model.world_count,
+        inputs=[
+            model.params,
+            float(dt),
+            substeps,
+            model.train_steps(dt),
+            *state_in.arrays(),
+            control.stimulus,
+            control.amplitude,
+        ],
+        outputs=state_out.arrays(),
+        device=model.device,
+    )
