@@ -134,6 +134,9 @@ class RobotEntry:
         excitation_hold: range (shortest, longest) [s] of the hold times of steps and knots and of the
             half periods of chirps; ``None`` means (5, 50) control periods (a guess: wide enough to
             excite both the fast and the slow modes of a plant whose control period resolves them).
+        make_excitation: ``(rng, step_count) -> (step_count, act_dim)`` input sequences for robots whose
+            inputs the generic smooth/step/chirp excitation does not suit (e.g. sparse discrete stimuli);
+            ``None`` uses :func:`excitation`. Its sequences are checked against ``act_spec``.
         state_map: how observations become model states (see :class:`StateMap`); ``None`` means the
             identity.
     """
@@ -146,6 +149,7 @@ class RobotEntry:
     make_plant: Callable[..., Plant]
     act_rate_limit: float | tuple[float, ...] | None = None
     excitation_hold: tuple[float, float] | None = None
+    make_excitation: Callable[[np.random.Generator, int], np.ndarray] | None = None
     state_map: StateMap | None = field(default=None)
 
     def __post_init__(self):
@@ -166,6 +170,8 @@ class RobotEntry:
             _rate_limit_array(self.act_rate_limit, self.act_spec)
         if self.excitation_hold is not None:
             _hold_range(self.excitation_hold, self.control_dt)
+        if self.make_excitation is not None and not callable(self.make_excitation):
+            raise ValueError("RobotEntry.make_excitation must be callable (rng, step_count) -> inputs")
         if self.state_map is not None and not isinstance(self.state_map, StateMap):
             raise ValueError("RobotEntry.state_map must be a StateMap or None")
 
@@ -372,6 +378,14 @@ def episode_seed(seed: int, index: int) -> int:
 def _draw_episode(entry: RobotEntry, seed: int, index: int, step_count: int):
     rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
     params = {name: float(rng.uniform(lo, hi)) for name, (lo, hi) in sorted(entry.parameter_ranges.items())}
+    if entry.make_excitation is not None:
+        act = np.asarray(entry.make_excitation(rng, step_count), dtype=np.float64)
+        if act.shape != (step_count, entry.act_spec.dim):
+            raise ValueError(
+                f"{entry.name}: make_excitation returned shape {act.shape}, "
+                f"expected ({step_count}, {entry.act_spec.dim})"
+            )
+        return params, entry.act_spec.check(act, f"{entry.name} excitation")
     act = excitation(
         entry.act_spec,
         step_count=step_count,

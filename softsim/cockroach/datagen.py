@@ -8,9 +8,12 @@ probability 0.1-0.9 (which covers non-responders at 0.1 and responders). Each wo
 with that probability, so the drawn value is the animal's effective per-stimulus probability. The other
 random effects (latency, wrong-way turns, walk/stop bouts, heading noise) come from the plant seed.
 
-The generic excitation of :func:`softsim.datagen.excitation` drives the stimulus code as a continuous
-signal in [0, 3], which the plant rounds to the nearest code; with a 0.5 s control period this stimulates
-in most periods, so the animals of long episodes end up habituated (g near g_min).
+Inputs are sparse stimulus trains, as in the lab's protocol, rather than the generic smooth excitation
+(which would stimulate in most 0.5 s periods and leave every animal habituated): in each period a train
+starts with probability ``STIMULUS_PROBABILITY`` (a mean interval of 10 s), of a uniformly drawn kind
+(left, right, forward) and an amplitude uniform in that kind's protocol range (turns 80-110 uA, forward
+40-160 uA); the other periods carry no stimulus. The amplitude of a no-stimulus period is the protocol's
+lowest current, which the plant ignores.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import math
 
 import numpy as np
 
-from softsim.cockroach.config import CockroachConfig
+from softsim.cockroach.config import PROTOCOL_AMPLITUDE_UA, CockroachConfig, Stimulus
 from softsim.cockroach.observe import ACT_SPEC, OBS_SPEC
 from softsim.cockroach.plant import DEFAULT_CONTROL_DT, CockroachPlant
 from softsim.datagen import RobotEntry, register_robot
@@ -58,6 +61,24 @@ def make_plant(world_count: int, parameters: dict, seed: int, device: str | None
     )
 
 
+STIMULUS_PROBABILITY = 0.05
+"""Chance that a stimulus train starts in a control period (0.5 s): one every 10 s on average. [guess]"""
+
+
+def stimulus_protocol(rng: np.random.Generator, step_count: int) -> np.ndarray:
+    """Sparse random stimulus trains, shape (step_count, 2): (stimulus code, amplitude [uA])."""
+    codes = np.where(
+        rng.random(step_count) < STIMULUS_PROBABILITY,
+        rng.integers(int(Stimulus.LEFT), int(Stimulus.FORWARD) + 1, size=step_count),
+        int(Stimulus.NONE),
+    )
+    turn, forward = PROTOCOL_AMPLITUDE_UA[Stimulus.LEFT], PROTOCOL_AMPLITUDE_UA[Stimulus.FORWARD]
+    low = np.where(codes == int(Stimulus.FORWARD), forward[0], turn[0])
+    high = np.where(codes == int(Stimulus.FORWARD), forward[1], turn[1])
+    amplitude = np.where(codes == int(Stimulus.NONE), float(ACT_SPEC.low[1]), rng.uniform(low, high))
+    return np.stack([codes.astype(np.float64), amplitude], axis=1)
+
+
 ENTRY = RobotEntry(
     name="cockroach",
     obs_spec=OBS_SPEC,
@@ -65,6 +86,7 @@ ENTRY = RobotEntry(
     control_dt=DEFAULT_CONTROL_DT,
     parameter_ranges=PARAMETER_RANGES,
     make_plant=make_plant,
+    make_excitation=stimulus_protocol,
 )
 """The registry entry of the cockroach."""
 

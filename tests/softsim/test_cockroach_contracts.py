@@ -209,3 +209,16 @@ def test_bench_throughput_reports_rates():
     r = throughput(4, "cpu", seconds=0.05, template="averaged")
     assert r["world_count"] == 4 and r["solver_steps"] > 0 and r["wall_s"] > 0
     np.testing.assert_allclose(r["world_seconds_per_s"], r["world_steps_per_s"] * r["dt"], rtol=1e-12)
+
+
+def test_datagen_stimulates_sparsely_within_the_protocol():
+    from softsim.cockroach.datagen import ENTRY, STIMULUS_PROBABILITY, stimulus_protocol
+
+    u = stimulus_protocol(np.random.default_rng(3), 4000)
+    ACT_SPEC.check(u)
+    stimulated = u[:, 0] > 0
+    assert abs(stimulated.mean() - STIMULUS_PROBABILITY) < 0.015
+    turns = np.isin(u[:, 0], (1, 2))
+    assert u[turns, 1].min() >= 80.0 and u[turns, 1].max() <= 110.0
+    assert set(np.unique(u[stimulated, 0])) == {1.0, 2.0, 3.0}
+    assert ENTRY.make_excitation is stimulus_protocol
