@@ -8,9 +8,10 @@ otherwise). Settings follow the peer figures: sigma = 0.5 per input, lambda = 1,
 tracking cost.
 
 Harness: for each (device, K) the variants run round-robin, one step each in turn, so load drift hits them
-alike; the plant (the same Neural ODE) is advanced between steps, untimed. The share of the machine's CPU
-used by *other* processes during each block is recorded (research/peers-control.md: timings on a shared
-2-core box mean little without it).
+alike; the plant (the same Neural ODE) is advanced between steps, untimed. Before each block the script
+waits (up to ``--max-wait``) until other processes use less than ``--idle-threshold`` of the CPU, and it
+records the share they used during the block (research/peers-control.md: timings on a shared 2-core box
+mean little without it).
 
 Prints one JSON line per configuration (device, K, variant) with the median and p90 step time in ms, the
 peer's, and the ratio ours / pytorch_mppi. Needs ``pip install pytorch_mppi==0.9.1``.
@@ -169,11 +170,28 @@ class _CpuShare:
             self.value = round(max(0.0, (busy - mine) / total), 3)
 
 
+def wait_for_idle(threshold: float, max_wait_s: float) -> tuple[float, float | None]:
+    """Wait until other processes use less than ``threshold`` of the CPU (1 s windows), at most ``max_wait_s``.
+
+    Returns:
+        ``(seconds waited, others' share in the last window)``.
+    """
+    start = time.perf_counter()
+    share = None
+    while True:
+        with _CpuShare() as probe:
+            time.sleep(1.0)
+        share = probe.value
+        waited = time.perf_counter() - start
+        if share is None or share < threshold or waited >= max_wait_s:
+            return round(waited, 1), share
+
+
 def _percentiles(ms):
     return statistics.median(ms), float(np.percentile(ms, 90))
 
 
-def bench(device: str, K: int, H: int, steps: int, warmup: int) -> list[dict]:
+def bench(device: str, K: int, H: int, steps: int, warmup: int, idle: tuple[float, float]) -> list[dict]:
     model, source = neural_ode(device)
     variants = {"ours": ours(model, device, K, H, cuda_graph=False)}
     if device.startswith("cuda"):
@@ -189,6 +207,7 @@ def bench(device: str, K: int, H: int, steps: int, warmup: int) -> list[dict]:
         with torch.inference_mode():
             return model.step(x[None], torch.as_tensor(u, dtype=x.dtype, device=device)[None])[0]
 
+    waited_s, others_before = wait_for_idle(*idle)
     with _CpuShare() as load:
         for i in range(warmup + steps):
             for name, ctrl in variants.items():
@@ -241,6 +260,8 @@ def bench(device: str, K: int, H: int, steps: int, warmup: int) -> list[dict]:
                 "stage_median_ms": stage_med,
                 "stage_timings_synchronized": not cuda,
                 "others_cpu": load.value,
+                "others_cpu_before": others_before,
+                "idle_wait_s": waited_s,
                 "torch": torch.__version__,
                 "pytorch_mppi": _version("pytorch_mppi"),
             }
@@ -265,6 +286,8 @@ def main(argv=None) -> int:
     parser.add_argument("--warmup", type=int, default=5, help="untimed steps per variant first")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     parser.add_argument("--devices", nargs="+", default=None, help="default: cpu, plus cuda:0 when available")
+    parser.add_argument("--idle-threshold", type=float, default=0.10, help="others' CPU share to wait for")
+    parser.add_argument("--max-wait", type=float, default=120.0, help="longest wait for idle, per block [s]")
     parser.add_argument("--json", type=Path, default=None, help="also append the JSON lines to this file")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -276,7 +299,7 @@ def main(argv=None) -> int:
     try:
         for device in devices:
             for K in args.K:
-                for row in bench(device, K, args.H, args.steps, args.warmup):
+                for row in bench(device, K, args.H, args.steps, args.warmup, (args.idle_threshold, args.max_wait)):
                     line = json.dumps(row)
                     print(line, flush=True)
                     if out is not None:
