@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from softsim.cockroach.config import CockroachConfig, Stimulus
 from softsim.cockroach.model import Model
 from softsim.cockroach.plant import DEFAULT_CONTROL_DT
 from softsim.cockroach.solver import Solver
-from softsim.device import resolve_device, warp
+from softsim.device import resolve_device
+from softsim.timing import time_launches
 
 
 def throughput(
@@ -42,31 +41,21 @@ def throughput(
         "world_steps_per_s" (solver steps x worlds / wall s), "world_seconds_per_s" (simulated
         world-seconds per wall second)}``.
     """
-    wp = warp()
     device = resolve_device(device)
     config = CockroachConfig(template=template)
     model = Model.from_config(config, world_count=world_count, device=device, seed=seed)
     solver = Solver(model)
     dt = config.dt
     substeps = round(control_dt / dt)
-    s0, s1 = model.state(), model.state()
+    states = [model.state(), model.state()]
     controls = [model.control(), model.control()]
     controls[0].set(int(Stimulus.FORWARD), 100.0)
-    for _ in range(2):  # compile and touch every buffer
-        solver.step(model, s0, s1, controls[0], dt, substeps)
-        s0, s1 = s1, s0
-    wp.synchronize_device(device)
-    launches = 0
-    start = time.perf_counter()
-    while True:
-        solver.step(model, s0, s1, controls[launches % 2], dt, substeps)
-        s0, s1 = s1, s0
-        launches += 1
-        if launches % 4 == 0:
-            wp.synchronize_device(device)
-            wall = time.perf_counter() - start
-            if wall >= seconds:
-                break
+
+    def launch(k):
+        solver.step(model, states[k % 2], states[(k + 1) % 2], controls[0 if k < 2 else k % 2], dt, substeps)
+
+    launches, wall = time_launches(launch, device, seconds)
+    s0 = states[(launches + 2) % 2]
     steps = launches * substeps
     if not np.isfinite(s0.body_position.numpy()).all():
         raise RuntimeError("the benchmark rollout produced non-finite positions")

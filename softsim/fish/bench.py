@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
-from softsim.device import resolve_device, warp
+from softsim.device import resolve_device
 from softsim.fish.config import FishConfig
 from softsim.fish.model import Model
 from softsim.fish.observe import ACT_SPEC
 from softsim.fish.plant import DEFAULT_CONTROL_DT
 from softsim.fish.solver import DEFAULT_DT, Solver
+from softsim.timing import time_launches
 
 
 def throughput(
@@ -42,7 +41,6 @@ def throughput(
         ``{"robot", "device", "world_count", "dt", "solver_steps", "wall_s", "world_steps_per_s" (solver
         steps x worlds / wall s), "world_seconds_per_s" (simulated world-seconds per wall second)}``.
     """
-    wp = warp()
     device = resolve_device(device)
     model = Model.from_config(FishConfig(), world_count=world_count, device=device, seed=seed)
     solver = Solver(model)
@@ -51,22 +49,13 @@ def throughput(
     gait = rng.uniform(ACT_SPEC.low_array, ACT_SPEC.high_array, size=(world_count, ACT_SPEC.dim))
     control = model.control()
     control.set(gait[:, 0], gait[:, 1], gait[:, 2])
-    s0, s1 = model.state(), model.state()
-    for _ in range(2):  # compile and touch every buffer
-        solver.step(model, s0, s1, control, dt, substeps)
-        s0, s1 = s1, s0
-    wp.synchronize_device(device)
-    launches = 0
-    start = time.perf_counter()
-    while True:
-        solver.step(model, s0, s1, control, dt, substeps)
-        s0, s1 = s1, s0
-        launches += 1
-        if launches % 4 == 0:
-            wp.synchronize_device(device)
-            wall = time.perf_counter() - start
-            if wall >= seconds:
-                break
+    states = [model.state(), model.state()]
+
+    def launch(k):
+        solver.step(model, states[k % 2], states[(k + 1) % 2], control, dt, substeps)
+
+    launches, wall = time_launches(launch, device, seconds)
+    s0 = states[(launches + 2) % 2]
     steps = launches * substeps
     if not np.isfinite(s0.joint_q.numpy()).all():
         raise RuntimeError("the benchmark rollout produced non-finite coordinates")
