@@ -4,30 +4,62 @@ The model state is what the lab measures, not the rod's internal state: the tip 
 backward finite-difference velocity, and the four capstan angles the stepper drivers report
 (docs/learning.md). The rod's 40 frames and velocities are not observable on hardware, so a model that
 needed them could not be used on the real arm.
+
+Excitation (docs/learning.md, "The arm model", has the measurements behind each number). The arm's
+tasks need tip displacements of at most about 60 mm, which take under 1 rad of capstan. The registry's
+generic excitation, uniform over the full +-2 pi rad stroke at the stepper's 6 pi rad/s, swings the
+300 mm arm's tip over 150-390 mm (peak to peak, per 5 s episode) and whips it at metres per second. The
+arm entry therefore draws its commands from a smaller box (:data:`COMMAND_LIMIT`), slews them at most
+:data:`COMMAND_RATE_LIMIT` and holds them for :data:`EXCITATION_HOLD`. Each capstan is drawn on its own,
+so pulls of one tendon, antagonistic pairs (one pulled, the other released) and co-contraction all
+occur, as they do among the candidates a sampling controller proposes inside the same box.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from softsim.arm.config import RodArmConfig
+from softsim.arm.config import CameraConfig, RodArmConfig
 from softsim.arm.kernels import TENDON_COUNT
 from softsim.arm.observe import act_spec, obs_spec
 from softsim.arm.plant import ArmPlant
 from softsim.datagen import RobotEntry, StateMap, register_robot
+from softsim.spec import Spec
 
 CONFIG = RodArmConfig()
 CONTROL_DT = 0.02
 """Control period of the arm [s] (50 Hz; the camera runs at 30-60 Hz). [guess]"""
 
-#: Domain randomisation of the simulated arms, uniform per episode (the printed arm's equivalent
-#: stiffness and damping are uncertain by tens of percent, models.md 1.4; slack grows with wear, 1.6).
+COMMAND_LIMIT = 1.0
+"""Largest capstan command of the excitation [rad] (10 mm of tendon). A tendon pulled by 1 rad with its
+antagonist released by 1 rad moves the tip 59 mm (46 mm with 3 mm of slack, measured on the default arm),
+so the box covers the 80 mm square's corners (57 mm from the centre) with a margin. [choice]"""
+
+COMMAND_RATE_LIMIT = 2.0
+"""Largest command slew rate of the excitation [rad/s]: quasi-static tip speeds of 70-120 mm/s. Faster
+slewing drove the lightly damped arm into resonant whipping: one-step tip moves reached 39 mm (2 m/s) at
+3 rad/s, and at the stepper's 6 pi rad/s a simulated rod flipped over (docs/learning.md). [choice]"""
+
+EXCITATION_HOLD = (0.2, 2.0)
+"""Shortest and longest hold time [s] of steps and knots, and half periods of chirps (which sweep
+0.25-2.5 Hz). The rate-limited edges of steps and knots excite the first bending mode, which taut tendons
+stiffen from 3.4 Hz (models.md 1.7.5) to about 4 Hz: half of the generated tip-velocity power lies in
+2.5-5 Hz (peak 4.1 Hz), while 70 % of the tip-displacement variance lies below 0.5 Hz, in holds long
+enough for the mode to decay (about 1 s at zeta_1 = 0.05). [choice]"""
+
+#: Domain randomisation of the simulated arms, uniform per episode: the printed arm's equivalent stiffness
+#: and damping are uncertain by tens of percent (models.md 1.4; E_eff +-20 %, models.md 1.8), the tendon
+#: stiffness by a factor of 3 (1e4-3e4 N/m, models.md 1.4). Slack covers a new arm's assembly tolerance,
+#: 0-1 mm [guess]: the 1-3 mm that wear adds by 3000 cycles (models.md 1.6) is the real arm's to show, and
+#: fine-tuning on its sessions picks it up (docs/learning.md, "The arm model", measures both choices).
 PARAMETER_RANGES = {
-    "youngs_modulus": (0.75 * CONFIG.youngs_modulus, 1.25 * CONFIG.youngs_modulus),
+    "youngs_modulus": (0.8 * CONFIG.youngs_modulus, 1.2 * CONFIG.youngs_modulus),
     "density": (0.9 * CONFIG.density, 1.1 * CONFIG.density),
     "damping_constant": (0.5 * CONFIG.damping_constant, 2.0 * CONFIG.damping_constant),
     "tendon_stiffness": (1.0e4, 3.0e4),
-    "tendon_slack": (0.0, 3.0e-3),
+    "tendon_slack": (0.0, 1.0e-3),
 }
 
 STATE_NAMES = (
@@ -51,24 +83,75 @@ def arm_state(obs_seq: np.ndarray, dt: float) -> np.ndarray:
 STATE_MAP = StateMap(name="arm_tip_velocity_capstan", from_obs=arm_state, names=STATE_NAMES, lag=1)
 
 
-def make_plant(world_count: int, parameters: dict, seed: int, device: str | None) -> ArmPlant:
-    """A batch of arms, one per episode, with that episode's parameter draws."""
-    overrides = dict(parameters)
-    if "tendon_slack" in overrides:  # one draw per arm, shared by its four tendons
-        overrides["tendon_slack"] = np.repeat(np.asarray(overrides["tendon_slack"])[:, None], TENDON_COUNT, axis=1)
-    return ArmPlant(
-        CONFIG, world_count=world_count, device=device, seed=seed, control_dt=CONTROL_DT, parameters=overrides
+def command_spec(config: RodArmConfig = CONFIG, limit: float = COMMAND_LIMIT) -> Spec:
+    """The actions of the arm's datasets and models: capstan commands [rad] within +-``limit``.
+
+    Names and units are those of :func:`softsim.arm.observe.act_spec`; only the box is smaller than the
+    actuator's +-``config.capstan_angle_limit``. Stores written with this spec refuse commands outside
+    the box, so real sessions recorded for fine-tuning must stay inside it too, as must a controller
+    that uses a model trained on it.
+
+    Raises:
+        ValueError: if ``limit`` is not in (0, capstan_angle_limit].
+    """
+    full = act_spec(config)
+    if not (math.isfinite(limit) and 0.0 < limit <= config.capstan_angle_limit):
+        raise ValueError(
+            f"command limit = {limit!r} rad is outside the allowed range (0, {config.capstan_angle_limit}] rad"
+        )
+    return Spec(names=full.names, units=full.units, low=(-limit,) * TENDON_COUNT, high=(limit,) * TENDON_COUNT)
+
+
+def make_entry(
+    *,
+    config: RodArmConfig = CONFIG,
+    camera: CameraConfig | None = None,
+    parameter_ranges: dict | None = None,
+) -> RobotEntry:
+    """A registry entry for the arm; :data:`ENTRY` is the default one.
+
+    Use it to generate data of another arm with the same specs, excitation and state map, e.g. a
+    stand-in for a real arm: ``make_entry(config=RodArmConfig(youngs_modulus=...,
+    tendon_slack=(2e-3,) * 4), camera=CameraConfig(noise_std=1e-3), parameter_ranges={})``. The entry
+    keeps the name ``"arm"``, so its stores train and fine-tune models of the arm.
+
+    Args:
+        config: the simulated arm; parameters not randomised keep its values.
+        camera: tip camera (noise, latency) seen by the stored observations; ``None`` is a perfect camera.
+        parameter_ranges: domain randomisation (name -> (low, high)); ``None`` is
+            :data:`PARAMETER_RANGES`, ``{}`` simulates ``config`` as it is.
+    """
+    ranges = dict(PARAMETER_RANGES if parameter_ranges is None else parameter_ranges)
+
+    def make_plant(world_count: int, parameters: dict, seed: int, device: str | None) -> ArmPlant:
+        """A batch of arms, one per episode, with that episode's parameter draws."""
+        overrides = dict(parameters)
+        if "tendon_slack" in overrides:  # one draw per arm, shared by its four tendons
+            slack = np.asarray(overrides["tendon_slack"])[:, None]
+            overrides["tendon_slack"] = np.repeat(slack, TENDON_COUNT, axis=1)
+        return ArmPlant(
+            config,
+            world_count=world_count,
+            device=device,
+            seed=seed,
+            control_dt=CONTROL_DT,
+            camera=camera,
+            parameters=overrides,
+        )
+
+    return RobotEntry(
+        name="arm",
+        obs_spec=obs_spec(config),
+        act_spec=command_spec(config),
+        control_dt=CONTROL_DT,
+        parameter_ranges=ranges,
+        make_plant=make_plant,
+        act_rate_limit=COMMAND_RATE_LIMIT,
+        excitation_hold=EXCITATION_HOLD,
+        state_map=STATE_MAP,
     )
 
 
-ENTRY = RobotEntry(
-    name="arm",
-    obs_spec=obs_spec(CONFIG),
-    act_spec=act_spec(CONFIG),
-    control_dt=CONTROL_DT,
-    parameter_ranges=PARAMETER_RANGES,
-    make_plant=make_plant,
-    act_rate_limit=CONFIG.capstan_rate_limit,
-    state_map=STATE_MAP,
-)
+ENTRY = make_entry()
+make_plant = ENTRY.make_plant
 register_robot(ENTRY)

@@ -1,0 +1,513 @@
+"""The arm's learned model: domain-randomised simulated data and a Neural ODE, built by one recipe and cached.
+
+:func:`build_arm_model` runs data generation (:func:`softsim.datagen.generate` with the arm's registry
+entry) and training (:func:`control.training.train`) with the recipe of :class:`ArmModelRecipe`, and
+keeps both under a cache directory::
+
+    CACHE/
+      data-<data key>/sim.zarr     simulated episodes of the run (seed, episode length, excitation)
+      model-<model key>.pt         the checkpoint (a control.node.NeuralODE)
+      model-<model key>.json       the recipe, the measured CPU times and the horizon report
+
+The data key hashes everything the episodes depend on (softsim version, arm configuration, excitation,
+randomisation ranges, control period, seed, episode length, batch size of the plant), but not the number
+of episodes: episode i depends on (seed, i) alone, so a recipe with more episodes extends the store and
+one with fewer trains on its first episodes. The model key adds the episode count and the training
+settings. A second call with the same recipe finds the checkpoint and returns at once; a call
+interrupted during data generation resumes it (:func:`softsim.datagen.generate` continues a store of the
+same run); an interrupted training starts over (it is not resumable).
+
+Run it from the shell with ``python -m scenes.arm_model --cache-dir DIR`` (docs/learning.md, "The arm
+model", has the measured figures of the default recipe).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from softsim.arm import datagen as arm_datagen
+
+TIP = (0, 1, 2)
+"""Indices of the tip position in the arm model's state (softsim.arm.datagen.STATE_NAMES)."""
+
+REPORT_TIMES = (0.1, 0.2, 0.5, 1.0)
+"""Prediction horizons [s] of the open-loop report; 1 s is the issue's goal (tip RMSE <= 5 mm)."""
+
+
+def _check_int(name: str, value, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+def _digest(description: dict) -> str:
+    text = json.dumps(description, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ArmModelRecipe:
+    """How the arm model is made: data generation and training settings.
+
+    The defaults are the measured recipe of docs/learning.md ("The arm model"): on a 2-core CPU, 6 minutes
+    of CPU for the data generation and 8.3 minutes for the training (one torch thread), for an open-loop
+    tip-position RMSE of 3.3 mm at 1 s on held-out simulated episodes (seed 0).
+
+    Attributes:
+        episodes: simulated episodes (domain-randomised arms, softsim.arm.datagen.PARAMETER_RANGES).
+        seconds: simulated time per episode [s]; must exceed the last horizon by a control period.
+        epochs: maximum epochs per curriculum stage, one per horizon (an int applies to every stage).
+        horizons: rollout horizons of the curriculum stages [control periods]; the last one (50 = 1 s)
+            is also the horizon of the report and of the conformal bounds.
+        hidden: widths of the Neural ODE's hidden layers.
+        lr: Adam learning rate.
+        batch_size: windows per gradient step.
+        world_count: arms simulated together in one batched plant.
+        seed: seeds the episodes, the split, the initial weights and the batches.
+    """
+
+    episodes: int = 600
+    seconds: float = 10.0
+    epochs: int | tuple[int, ...] = (15, 8, 3, 2)
+    horizons: tuple[int, ...] = (1, 5, 20, 50)
+    hidden: tuple[int, ...] = (128, 128)
+    lr: float = 1e-3
+    batch_size: int = 256
+    world_count: int = 50
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("episodes", "batch_size", "world_count"):
+            _check_int(name, getattr(self, name), 1)
+        _check_int("seed", self.seed, 0)
+        horizons = tuple(self.horizons)
+        for h in horizons:
+            _check_int("horizons[i]", h, 1)
+        if not horizons or any(b <= a for a, b in zip(horizons, horizons[1:], strict=False)):
+            raise ValueError(f"horizons = {self.horizons!r} must be increasing integers >= 1")
+        epochs = (self.epochs,) * len(horizons) if isinstance(self.epochs, int) else tuple(self.epochs)
+        if len(epochs) != len(horizons):
+            raise ValueError(f"epochs = {self.epochs!r} must be one integer or one per horizon ({len(horizons)})")
+        for e in epochs:
+            _check_int("epochs[i]", e, 1)
+        hidden = tuple(self.hidden)
+        if not hidden:
+            raise ValueError("hidden must name at least one layer width")
+        for h in hidden:
+            _check_int("hidden[i]", h, 1)
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"lr = {self.lr!r} is outside the allowed range (0, inf)")
+        dt = arm_datagen.CONTROL_DT
+        if not (math.isfinite(self.seconds) and round(self.seconds / dt) > horizons[-1] + 1):
+            raise ValueError(
+                f"seconds = {self.seconds!r} s must exceed the last horizon ({horizons[-1]} x {dt} s) by more "
+                f"than one control period, so that every episode gives training windows"
+            )
+        # canonical forms, so that equal recipes hash equally
+        object.__setattr__(self, "horizons", horizons)
+        object.__setattr__(self, "epochs", epochs)
+        object.__setattr__(self, "hidden", hidden)
+        object.__setattr__(self, "seconds", float(self.seconds))
+        object.__setattr__(self, "lr", float(self.lr))
+
+    def data_description(self) -> dict:
+        """What the simulated episodes depend on (the data key hashes it)."""
+        import softsim
+
+        entry = arm_datagen.ENTRY
+        return {
+            "softsim": softsim.__version__,
+            "robot": entry.name,
+            "config": dataclasses.asdict(arm_datagen.CONFIG),
+            "control_dt": entry.control_dt,
+            "act_low": list(entry.act_spec.low),
+            "act_high": list(entry.act_spec.high),
+            "act_rate_limit": entry.act_rate_limit,
+            "excitation_hold": list(entry.excitation_hold),
+            "parameter_ranges": {k: list(v) for k, v in sorted(entry.parameter_ranges.items())},
+            "state_map": entry.states.name,
+            "seconds": self.seconds,
+            "world_count": self.world_count,
+            "seed": self.seed,
+        }
+
+    def description(self) -> dict:
+        """The whole recipe (the model key hashes it)."""
+        return {
+            "data": self.data_description(),
+            "episodes": self.episodes,
+            "epochs": list(self.epochs),
+            "horizons": list(self.horizons),
+            "hidden": list(self.hidden),
+            "lr": self.lr,
+            "batch_size": self.batch_size,
+        }
+
+    @property
+    def data_key(self) -> str:
+        """Hash of :meth:`data_description` (16 hex digits)."""
+        return _digest(self.data_description())
+
+    @property
+    def model_key(self) -> str:
+        """Hash of :meth:`description` (16 hex digits)."""
+        return _digest(self.description())
+
+
+DEFAULT_RECIPE = ArmModelRecipe()
+"""The recipe :func:`build_arm_model` uses for every argument left out."""
+
+
+def data_path(cache_dir, recipe: ArmModelRecipe = DEFAULT_RECIPE) -> Path:
+    """Where the recipe's simulated store lives under ``cache_dir``."""
+    return Path(cache_dir) / f"data-{recipe.data_key}" / "sim.zarr"
+
+
+def checkpoint_path(cache_dir, recipe: ArmModelRecipe = DEFAULT_RECIPE) -> Path:
+    """Where the recipe's checkpoint lives under ``cache_dir`` (the report is beside it, ``.json``)."""
+    return Path(cache_dir) / f"model-{recipe.model_key}.pt"
+
+
+def tip_rmse(horizon_rmse, dt: float, times: Sequence[float] = REPORT_TIMES) -> dict[float, float]:
+    """Open-loop tip-position RMSE [m] at prediction horizons ``times`` [s].
+
+    Args:
+        horizon_rmse: ``(H, n)`` RMSE per step and state component, as :func:`control.training.evaluate`
+            returns and the checkpoint keeps in ``extra["horizon_rmse"]``.
+        dt: control period [s].
+        times: horizons [s]; those beyond ``H dt`` are left out.
+
+    Returns:
+        ``{time [s]: sqrt(sum over x, y, z of RMSE^2) [m]}``.
+    """
+    r = np.asarray(horizon_rmse, dtype=np.float64)
+    if r.ndim != 2 or r.shape[1] <= max(TIP):
+        raise ValueError(f"horizon_rmse must have shape (H, n >= 3), got {r.shape}")
+    out = {}
+    for t in times:
+        step = round(float(t) / dt)
+        if 1 <= step <= r.shape[0]:
+            out[float(t)] = float(np.sqrt((r[step - 1, list(TIP)] ** 2).sum()))
+    return out
+
+
+def build_arm_model(
+    cache_dir,
+    *,
+    device: str | None = None,
+    progress: bool = True,
+    episodes: int = DEFAULT_RECIPE.episodes,
+    seconds: float = DEFAULT_RECIPE.seconds,
+    epochs: int | tuple[int, ...] = DEFAULT_RECIPE.epochs,
+    horizons: tuple[int, ...] = DEFAULT_RECIPE.horizons,
+    hidden: tuple[int, ...] = DEFAULT_RECIPE.hidden,
+    seed: int = DEFAULT_RECIPE.seed,
+) -> Path:
+    """Build (or find in the cache) the arm's Neural ODE and return its checkpoint path.
+
+    Generates ``episodes`` domain-randomised simulated episodes of ``seconds`` each with the arm's
+    registry entry (softsim.arm.datagen: command box, slew limit, hold times, parameter ranges), trains
+    a Neural ODE on them over the horizon curriculum, and saves the checkpoint with its held-out
+    open-loop report and conformal bounds: ``extra["conformal"]`` over the whole state (as
+    :func:`control.training.train` calibrates it) and ``extra["conformal_tip"]`` over the tip position
+    only (components 0-2, [m]), the one a safe set on the tip needs.
+
+    Args:
+        cache_dir: cache directory (created if missing).
+        device: Warp device of the simulation and torch device of the training (default as
+            :func:`softsim.device.resolve_device`).
+        progress: show the data-generation progress bar and print the training log and the report.
+        episodes, seconds, epochs, horizons, hidden, seed: the recipe (see :class:`ArmModelRecipe`).
+
+    Returns:
+        Path of the checkpoint; load it with ``control.node.NeuralODE.load(path, robot="arm")``.
+
+    Raises:
+        ValueError: on a bad recipe (see :class:`ArmModelRecipe`).
+    """
+    recipe = ArmModelRecipe(
+        episodes=episodes, seconds=seconds, epochs=epochs, horizons=horizons, hidden=hidden, seed=seed
+    )
+    out = checkpoint_path(cache_dir, recipe)
+    if out.exists():
+        return out
+    say = print if progress else (lambda _line: None)
+    store, datagen_stats = _simulated_store(cache_dir, recipe, device=device, progress=progress)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.stem + ".training.pt")
+    result, train_cpu, train_wall = _train(store, recipe, out=partial, device=device, log=say)
+    report = {
+        "recipe": recipe.description(),
+        "datagen": datagen_stats,
+        "train_cpu_s": train_cpu,
+        "train_wall_s": train_wall,
+        "tip_rmse_m": {str(t): v for t, v in tip_rmse(result.horizon_rmse, arm_datagen.CONTROL_DT).items()},
+    }
+    _save(result, [store], out, report)
+    partial.unlink(missing_ok=True)
+    say(format_report(report))
+    return out
+
+
+def fine_tune_arm_model(
+    checkpoint,
+    stores,
+    *,
+    out,
+    epochs: int | tuple[int, ...] = 30,
+    horizons: tuple[int, ...] | None = None,
+    lr: float = 3e-4,
+    seed: int = 0,
+    device: str | None = None,
+    progress: bool = True,
+) -> Path:
+    """Fine-tune an arm model on other data (real sessions, or a stand-in arm) and save it to ``out``.
+
+    A thin layer over :func:`control.training.fine_tune`: the checkpoint's architecture and normalisation
+    are kept, its curriculum horizons are reused unless ``horizons`` is given, and the tip-position bound
+    ``extra["conformal_tip"]`` is recalibrated on the new data's test episodes, as ``extra["conformal"]``
+    is by ``fine_tune``.
+
+    Args:
+        checkpoint: the arm model to start from (e.g. :func:`build_arm_model`'s result).
+        stores: a store (or path), or a list of stores and ``(store, weight)`` pairs.
+        out: checkpoint to write.
+        epochs: maximum epochs per stage (an int or one per horizon); 30 is the setting measured in
+            tests/control/test_arm_sim_to_real.py (20 real episodes of 5 s).
+        horizons: curriculum horizons; ``None`` reuses the checkpoint's.
+        lr: Adam learning rate (lower than for training from scratch).
+        seed: seeds the split of the new data and the batches.
+        device: torch device.
+        progress: print the training log and the report.
+
+    Returns:
+        ``out`` as a :class:`pathlib.Path`.
+    """
+    from control.node import NeuralODE
+    from control.training import fine_tune
+
+    if horizons is None:
+        horizons = tuple(NeuralODE.load(checkpoint, robot="arm").extra["training"]["horizons"])
+    say = print if progress else (lambda _line: None)
+    out = Path(out)
+    partial = out.with_name(out.stem + ".training.pt")
+    cpu, wall = time.process_time(), time.perf_counter()
+    result = fine_tune(
+        checkpoint,
+        stores,
+        out=partial,
+        epochs=epochs,
+        horizons=tuple(horizons),
+        lr=lr,
+        batch_size=DEFAULT_RECIPE.batch_size,
+        seed=seed,
+        device=device,
+        log=say,
+    )
+    report = {
+        "fine_tuned_from": str(checkpoint),
+        "train_cpu_s": time.process_time() - cpu,
+        "train_wall_s": time.perf_counter() - wall,
+        "tip_rmse_m": {str(t): v for t, v in tip_rmse(result.horizon_rmse, arm_datagen.CONTROL_DT).items()},
+    }
+    _save(result, _store_list(stores), out, report)
+    partial.unlink(missing_ok=True)
+    say(
+        "open-loop tip-position RMSE on held-out episodes: "
+        + ", ".join(f"{t:g} s: {1000 * v:.2f} mm" for t, v in tip_rmse(result.horizon_rmse, result.model.dt).items())
+    )
+    return out
+
+
+def evaluate_tip(model, store, *, times: Sequence[float] = REPORT_TIMES) -> dict[float, float]:
+    """Open-loop tip-position RMSE [m] of ``model`` on every episode of ``store``, at horizons ``times`` [s].
+
+    Every window of every episode counts (the episodes are taken as held out). Arguments as
+    :func:`tip_rmse`; ``model`` is a :class:`control.node.NeuralODE` or a checkpoint path.
+
+    Raises:
+        ValueError: if no episode is longer than the longest horizon.
+    """
+    from control.node import NeuralODE
+    from control.training import evaluate, load_trajectories
+
+    if not isinstance(model, NeuralODE):
+        model = NeuralODE.load(model, robot="arm")
+    trajs, dt, _smap = load_trajectories(store)
+    horizon = max(round(float(t) / dt) for t in times)
+    return tip_rmse(evaluate(model, trajs, horizon=horizon), dt, times)
+
+
+def format_report(report: dict) -> str:
+    """One line per measured quantity of a build report (the ``.json`` beside a checkpoint)."""
+    data = report["datagen"]
+    lines = [
+        f"data generation: {data['generated']} episodes generated now ({data['total']} in the store), "
+        f"{data['cpu_s']:.1f} s CPU, {data['wall_s']:.1f} s wall",
+        f"training: {report['train_cpu_s']:.1f} s CPU, {report['train_wall_s']:.1f} s wall",
+        "open-loop tip-position RMSE on held-out episodes: "
+        + ", ".join(f"{float(t):g} s: {1000 * v:.2f} mm" for t, v in report["tip_rmse_m"].items()),
+    ]
+    return "\n".join(lines)
+
+
+def _simulated_store(cache_dir, recipe: ArmModelRecipe, *, device, progress):
+    """The recipe's store (generated or resumed as needed) and the generation's measured cost."""
+    from softsim.datagen import generate
+    from softsim.datasets import DatasetStore, DatasetView
+
+    path = data_path(cache_dir, recipe)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    (path.parent / "recipe.json").write_text(json.dumps(recipe.data_description(), indent=1, sort_keys=True))
+    have = len(DatasetStore.open(path, mode="r")) if path.exists() else 0
+    cpu, wall = time.process_time(), time.perf_counter()
+    made = 0
+    if have < recipe.episodes:
+        stats = generate(
+            arm_datagen.ENTRY,
+            episodes=recipe.episodes,
+            seconds=recipe.seconds,
+            out=path,
+            device=device,
+            seed=recipe.seed,
+            world_count=recipe.world_count,
+            progress=progress,
+        )
+        made = stats["episodes"]
+    store = DatasetStore.open(path, mode="r")
+    stats = {
+        "generated": made,
+        "total": len(store),
+        "cpu_s": time.process_time() - cpu,
+        "wall_s": time.perf_counter() - wall,
+    }
+    if len(store) > recipe.episodes:
+        store = DatasetView(store, range(recipe.episodes))
+    return store, stats
+
+
+def _train(store, recipe: ArmModelRecipe, *, out: Path, device, log):
+    from control.training import train
+
+    cpu, wall = time.process_time(), time.perf_counter()
+    result = train(
+        store,
+        out=out,
+        epochs=recipe.epochs,
+        horizons=recipe.horizons,
+        hidden=recipe.hidden,
+        lr=recipe.lr,
+        batch_size=recipe.batch_size,
+        seed=recipe.seed,
+        device=device,
+        log=log,
+    )
+    return result, time.process_time() - cpu, time.perf_counter() - wall
+
+
+def _save(result, stores, out: Path, report: dict) -> None:
+    """Add the tip-position bound and the build report to the checkpoint and write it to ``out``.
+
+    The bound is calibrated on the windows the training report used: the test episodes (their ``real``
+    ones if there are any, as in :func:`control.training.train`), else the validation episodes.
+    """
+    from control.conformal import calibrate, rollout_scores
+    from control.training import load_trajectories, make_windows
+
+    model = result.model
+    stores = stores if isinstance(stores, list) else [stores]
+    trajs = {}
+    for i, store in enumerate(stores):
+        for t in load_trajectories(store, store_index=i)[0]:
+            trajs[(t.store, t.episode)] = t
+    held_out = [trajs[tuple(k)] for k in result.split["test"]] or [trajs[tuple(k)] for k in result.split["val"]]
+    test = [t for t in held_out if t.source == "real"] or held_out
+    horizon = len(result.horizon_rmse)
+    x0, U, X = make_windows(test, horizon)
+    extra = dict(model.extra)
+    try:
+        bound = calibrate(rollout_scores(model, x0, U, X, components=TIP), alpha=_alpha(model), components=TIP)
+        extra["conformal_tip"] = bound.to_dict()
+    except ValueError:  # too few test windows for the level: the checkpoint says so by leaving it out
+        extra["conformal_tip"] = None
+    extra["arm_model"] = {**report, "report_horizon": horizon}
+    model.save(out, robot=model.robot, state_names=model.state_names, action_names=model.action_names, extra=extra)
+    out.with_suffix(".json").write_text(json.dumps(report, indent=1, sort_keys=True))
+
+
+def _store_list(stores) -> list:
+    """The stores of ``stores`` as :func:`control.training.fine_tune` takes it, in order, without weights."""
+    if isinstance(stores, tuple) and not (len(stores) == 2 and isinstance(stores[1], int | float)):
+        stores = list(stores)
+    elif not isinstance(stores, list):
+        stores = [stores]
+    return [item[0] if isinstance(item, tuple) else item for item in stores]
+
+
+def _alpha(model) -> float:
+    conformal = model.extra.get("conformal")
+    return float(conformal["alpha"]) if conformal else 0.05
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m scenes.arm_model --cache-dir DIR``: build the arm model and print the report."""
+    p = argparse.ArgumentParser(prog="python -m scenes.arm_model", description=__doc__.splitlines()[0])
+    p.add_argument("--cache-dir", required=True, help="cache directory of stores and checkpoints")
+    p.add_argument("--episodes", type=int, default=DEFAULT_RECIPE.episodes)
+    p.add_argument("--seconds", type=float, default=DEFAULT_RECIPE.seconds)
+    p.add_argument("--epochs", type=_ints, default=DEFAULT_RECIPE.epochs, help="one per stage, comma-separated")
+    p.add_argument("--horizons", type=_ints, default=DEFAULT_RECIPE.horizons)
+    p.add_argument("--hidden", type=_ints, default=DEFAULT_RECIPE.hidden)
+    p.add_argument("--seed", type=int, default=DEFAULT_RECIPE.seed)
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default as softsim datagen)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1, docs/learning.md)")
+    args = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(args.threads)
+    cached = checkpoint_path(
+        args.cache_dir,
+        ArmModelRecipe(
+            episodes=args.episodes,
+            seconds=args.seconds,
+            epochs=args.epochs,
+            horizons=args.horizons,
+            hidden=args.hidden,
+            seed=args.seed,
+        ),
+    ).exists()
+    path = build_arm_model(
+        args.cache_dir,
+        device=args.device,
+        episodes=args.episodes,
+        seconds=args.seconds,
+        epochs=args.epochs,
+        horizons=args.horizons,
+        hidden=args.hidden,
+        seed=args.seed,
+    )
+    report = path.with_suffix(".json")
+    if cached and report.exists():  # a fresh build has printed its report already
+        print("cached: " + format_report(json.loads(report.read_text())))
+    print(path)
+    return 0
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
