@@ -39,9 +39,12 @@ def build(cache, **changes):
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     """One tiny build shared by the read-only tests: (cache dir, checkpoint path)."""
+    before = torch.get_num_threads()
     torch.set_num_threads(1)
     cache = tmp_path_factory.mktemp("arm_model")
-    return cache, build(cache)
+    path = build(cache)
+    torch.set_num_threads(before)
+    return cache, path
 
 
 def forbid(monkeypatch, *targets):
