@@ -1,0 +1,44 @@
+"""``softsim run SCENE ...``: the paper's experiments from the command line."""
+
+from __future__ import annotations
+
+
+def add_cli(sub) -> None:
+    """Register ``softsim run arm-square --trials N --out DIR [--device D] [--plant sim] [--seed S]``."""
+    run = sub.add_parser("run", help="run one of the paper's scenes", description=__doc__.splitlines()[0])
+    scenes = run.add_subparsers(dest="scene", required=True)
+    p = scenes.add_parser(
+        "arm-square",
+        help="the arm's tip tracks an 80 mm square inside a 10 mm safety tube",
+        description="The arm's tip tracks an 80 mm square inside a 10 mm safety tube (docs/scenes.md): N trials "
+        "of the generic controller, the same without the CBF, and PID; a table, metrics.json, plots, a recording.",
+    )
+    p.add_argument("--trials", type=int, default=10, help="number of trials (default 10, as in the paper)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--device", default=None, help="Warp device: cpu, cuda, cuda:N (default $SOFTSIM_DEVICE or best)")
+    p.add_argument("--plant", default="sim", help="plant: sim (the Warp arm; default)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the trials' draws (default 0)")
+    p.add_argument(
+        "--cache-dir", default=None, help="model cache directory (default $SOFTSIM_CACHE, else ~/.cache/softsim)"
+    )
+    p.add_argument("--model", default=None, help="use this Neural ODE checkpoint instead of the cached arm model")
+    p.add_argument("--seconds", type=float, default=None, help="trial length [s] (default: lead-in + 2 laps, 42.5 s)")
+    p.add_argument("--no-recording", action="store_true", help="do not write arm-square.rrd")
+    p.set_defaults(func=_run_arm_square)
+
+
+def _run_arm_square(args) -> int:
+    from scenes.arm_square import run_arm_square
+
+    run_arm_square(
+        trials=args.trials,
+        out=args.out,
+        device=args.device,
+        plant=args.plant,
+        seed=args.seed,
+        cache_dir=args.cache_dir,
+        model=args.model,
+        seconds=args.seconds,
+        record=not args.no_recording,
+    )
+    return 0
