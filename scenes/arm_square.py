@@ -165,13 +165,15 @@ class PhasedTube(SafeSet):
     def h(self, x, *, step=None):
         if step is None:
             raise ValueError("PhasedTube needs step (the control-period index of each state)")
+        if isinstance(step, int | np.integer):
+            return (self.lead_tube if step < self.lead_in_steps else self.square_tube).h(x)
         s = torch.as_tensor(step, device=x.device)
-        lead = s < self.lead_in_steps
-        if not bool(lead.any()):
+        first, last = (int(v) for v in torch.aminmax(s))  # one reduction: the filter calls this 4 times a period
+        if first >= self.lead_in_steps:
             return self.square_tube.h(x)
-        if bool(lead.all()):
+        if last < self.lead_in_steps:
             return self.lead_tube.h(x)
-        return torch.where(lead, self.lead_tube.h(x), self.square_tube.h(x))
+        return torch.where(s < self.lead_in_steps, self.lead_tube.h(x), self.square_tube.h(x))
 
     def tsf(self, xy, steps) -> np.ndarray:
         """TSF [m] of tip positions ``xy`` (..., 2) at control periods ``steps`` (broadcastable)."""
@@ -231,8 +233,8 @@ class ControllerConfig:
 
     samples: int = 32
     """K, candidate sequences per period and trial. [choice: the CPU budget, docs/scenes.md]"""
-    horizon: int = 8
-    """H, predicted periods (0.16 s). [choice: the CPU budget, docs/scenes.md]"""
+    horizon: int = 6
+    """H, predicted periods (0.12 s). [choice: run time and tracking, docs/scenes.md]"""
     lambda_: float = 1.0
     """MPPI temperature [cost units]. [guess]"""
     noise_sigma: float = 0.1

@@ -24,12 +24,23 @@ def add_cli(sub) -> None:
     p.add_argument("--model", default=None, help="use this Neural ODE checkpoint instead of the cached arm model")
     p.add_argument("--seconds", type=float, default=None, help="trial length [s] (default: lead-in + 2 laps, 42.5 s)")
     p.add_argument("--no-recording", action="store_true", help="do not write arm-square.rrd")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (default 1: the plants step on a second core meanwhile, docs/scenes.md)",
+    )
     p.set_defaults(func=_run_arm_square)
 
 
 def _run_arm_square(args) -> int:
+    import torch
+
     from scenes.arm_square import run_arm_square
 
+    if args.threads < 1:
+        raise ValueError(f"--threads = {args.threads} must be an integer >= 1")
+    torch.set_num_threads(args.threads)
     run_arm_square(
         trials=args.trials,
         out=args.out,

@@ -19,9 +19,9 @@ from softsim.arm.config import RodArmConfig
 
 TASK = sq.SquareTask()
 MM = 1e-3
-# A tiny model recipe: 6 episodes of 2 s, one epoch per stage, horizons 1 and 8 (the conformal tip bound
-# then covers the controllers' default horizon of 8). Built once per test module in a temporary cache.
-TINY_RECIPE = {"episodes": 6, "seconds": 2.0, "epochs": (1, 1), "horizons": (1, 8), "hidden": (16,)}
+# A tiny model recipe: 6 episodes of 2 s, one epoch per stage, horizons 1 and 6 (the conformal tip bound
+# then covers the controllers. default horizon of 6). Built once per test module in a temporary cache.
+TINY_RECIPE = {"episodes": 6, "seconds": 2.0, "epochs": (1, 1), "horizons": (1, 6), "hidden": (16,)}
 TINY_SETTINGS = sq.ControllerConfig(samples=8)
 
 
