@@ -5,17 +5,18 @@ under the base, counter-clockwise, one lap per 20 s, two laps. The tip starts at
 the reference first runs from the centre to the middle of the square's right edge at the lap's speed
 (the lead-in, 2.5 s), then around the square. The safety tube is the set of points within 10 mm of the
 path; the tube safety function (TSF) is the distance to the tube's boundary, ``TSF = 10 mm - dist(tip,
-path)``: safe within 0..10 mm, a violation is TSF < 0 (docs/scenes.md).
+path)``: safe within 0..10 mm, a violation is TSF < 0.
 
 Each trial draws its own arm (Young's modulus, damping and tendon slack within +-10 % of nominal, seeded
 per trial) and sees the tip through a camera with 1 mm noise, so the learned model is never exact. Three
 controllers run the same trials, each on its own batch of plants (one world per trial, same draws, same
 camera noise): the generic controller (SBMPC on the arm's Neural ODE, the adaptive CBF on the tube, the
-reciprocal mapping), the same without the CBF, and a PID on the tip position.
+reciprocal mapping), the same without the CBF, and a PID with feed-forward on the tip position.
 
-Everything runs batched over trials: the plants step all trials in one Warp launch, and the candidates
-of every trial and both sampling controllers go through the Neural ODE in one call per control period
+Everything runs batched over trials: a controller's plants step all trials in one Warp launch, and its
+candidates of every trial go through the Neural ODE in one call per control period
 (:class:`SharedRollout`), while each trial keeps its own :class:`control.controller.GenericController`.
+docs/scenes.md describes the scene, the pieces between plant and controller, and the measurements.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import json
 import math
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -43,14 +44,25 @@ from softsim.params import check_nonnegative, check_positive, check_scalar
 
 __all__ = [
     "CONTROLLERS",
+    "PAPER",
     "PLANTS",
     "ControllerConfig",
     "PhasedTube",
     "SharedRollout",
     "SquareTask",
+    "TipObserver",
     "TrialConfig",
+    "default_cache_dir",
     "draw_trial_parameters",
+    "format_table",
+    "plot_trajectories",
+    "plot_tsf",
     "run_arm_square",
+    "simulate",
+    "summarize",
+    "tendon_directions",
+    "tip_eps",
+    "tube_outlines",
 ]
 
 PLANTS = ("sim",)
@@ -417,6 +429,7 @@ class SharedRollout:
         return V @ self._map_t[0] + self._map_t[1]
 
     def view(self) -> _SharedView:
+        """A new controller's model: ``state_dim``, ``action_dim``, ``dt`` and ``rollout`` of this batch."""
         return _SharedView(self)
 
     @torch.inference_mode()
@@ -584,7 +597,6 @@ class _Group:
     prediction_error: list = field(default_factory=list)  # (W,) one-step tip error [m]
     mismatch: list = field(default_factory=list)  # (W,) the CBF's delta_hat [m]
     predicted: list = field(default_factory=list)  # (W, H, 2) the chosen candidate's tip (x, y) [m]
-    previous_obs: np.ndarray | None = None
 
     def append_period(self, spent, intervened, fallback, err, mismatch, predicted) -> None:
         """Keep one period's per-trial controller records."""
@@ -596,11 +608,26 @@ class _Group:
         self.predicted.append(np.asarray(predicted, dtype=np.float64))
 
 
-def _states(group: _Group, obs: np.ndarray, dt: float) -> list[np.ndarray]:
-    """Model states (n,) per trial from the last two camera frames (softsim.arm.datagen.STATE_MAP)."""
-    prev = obs if group.previous_obs is None else group.previous_obs  # at rest before the first frame
-    group.previous_obs = obs
-    return [arm_datagen.STATE_MAP(np.stack([prev[w], obs[w]]), dt)[0] for w in range(obs.shape[0])]
+class _Inline:
+    """An executor that runs each call at once (for CUDA plants, which are asynchronous already)."""
+
+    def submit(self, fn, *args):
+        future = Future()
+        future.set_result(fn(*args))
+        return future
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def _plant_executor(device: str):
+    """Where plants step: a second thread on CPU (a Warp launch releases the GIL), inline elsewhere."""
+    if device == "cpu":
+        return ThreadPoolExecutor(max_workers=1, thread_name_prefix="arm-square-plant")
+    return _Inline()
 
 
 def _torch_device(device: str) -> torch.device:
@@ -802,12 +829,12 @@ def simulate(
         """Actions (W, 4) of the PID group for period k (feed-forward plus PID on the camera's tip)."""
         feedforward = settings.pid_feedforward * reference_xy[k + 1]
         actions, spent = [], []
-        for c, x in zip(g.controllers, _states(g, obs[g.name], dt), strict=True):
+        for c, z in zip(g.controllers, obs[g.name], strict=True):
             t0 = time.perf_counter()
             # The PID's limits leave room for the feed-forward, so that its anti-windup sees the real ones.
             c.action_low, c.action_high = -limit - feedforward, limit - feedforward
             c.set_reference(reference_xy[k + 1])
-            u, _ = c.step(x[:2])
+            u, _ = c.step(z[:2])  # the camera's tip (x, y)
             actions.append(directions @ (u + feedforward) + common)
             spent.append(time.perf_counter() - t0)
         nan = np.full(trials, math.nan)
@@ -860,7 +887,7 @@ def simulate(
     if recorder is not None:
         frames.append((groups[0].plant.node_positions()[0], groups[0].plant.state.tendon_tension.numpy()[0]))
     bar = tqdm(total=steps, unit="period", disable=not progress, desc="arm-square")
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="arm-square-plant") as pool:
+    with _plant_executor(device) as pool:
         for k in range(steps):
             cost.set_reference(ref_full[k + 1 : k + H + 1])
             for g in groups:
@@ -1034,7 +1061,7 @@ def plot_trajectories(result: dict, task: SquareTask, path) -> None:
             ax.plot(line[:, 0] * 1e3, line[:, 1] * 1e3, color="tab:green", lw=0.8)
         for line in outlines["lead_in"]:
             ax.plot(line[:, 0] * 1e3, line[:, 1] * 1e3, color="tab:green", lw=0.5, ls=":")
-        ax.plot(ref[:, 0], ref[:, 1], "k--", lw=0.8, label="reference")
+        ax.plot(ref[:, 0], ref[:, 1], "k--", lw=0.8, label="reference", zorder=3)
         tips = result["groups"][name]["tip"] * 1e3
         for w in range(tips.shape[0]):
             ax.plot(tips[w, :, 0], tips[w, :, 1], lw=0.6, alpha=0.8)
