@@ -26,46 +26,38 @@ from softsim.arm.config import RodArmConfig
 from softsim.arm.model import Model, quaternion_about
 from softsim.arm.solver import Solver
 from softsim.device import resolve_device, warp
+from softsim.timing import time_launches
 
 HORIZONTAL = quaternion_about((0.0, 1.0, 0.0), math.pi / 2)
 
 
-def softsim_throughput(world_count: int, device: str, *, target_element_steps: float, chunk: int) -> dict:
-    wp = warp()
+def softsim_throughput(world_count: int, device: str, *, seconds: float, chunk: int, mode: str | None = None) -> dict:
+    warp()  # initialise Warp quietly
     config = RodArmConfig(base_quaternion=HORIZONTAL)
     model = Model.from_config(config, world_count=world_count, device=device)
     dt, n = config.default_dt, config.element_count
     a, b, control = model.state(), model.state(), model.control()
     model.set_commands(control, np.zeros((world_count, 4)))
-    solver = Solver(model)
+    solver = Solver(model, mode=mode)
     cuda = device.startswith("cuda")
     if cuda:  # two graphs, a -> b and b -> a, each `chunk` steps
         forward = solver.capture(a, b, control, dt, chunk)
         backward = solver.capture(b, a, control, dt, chunk)
 
-        def advance():
+        def advance(_):
             forward()
             backward()
 
-        per_call = 2 * chunk
     else:
 
-        def advance():
+        def advance(_):
             solver.step(model, a, b, control, dt, chunk)
             solver.step(model, b, a, control, dt, chunk)
 
-        per_call = 2 * chunk
-    advance()  # compile and warm up
-    wp.synchronize_device(device)
-    calls = max(1, int(target_element_steps / (per_call * n * world_count)))
-    started = time.perf_counter()
-    for _ in range(calls):
-        advance()
-    wp.synchronize_device(device)
-    wall = time.perf_counter() - started
+    calls, wall = time_launches(advance, device, seconds)  # compilation and first touch untimed
     if not np.isfinite(a.node_position.numpy()).all():
         raise FloatingPointError("rod diverged during the benchmark")
-    steps = calls * per_call
+    steps = calls * 2 * chunk
     return {
         "code": "softsim",
         "device": device,
@@ -77,7 +69,7 @@ def softsim_throughput(world_count: int, device: str, *, target_element_steps: f
         "wall_s": wall,
         "element_steps_per_s": steps * n * world_count / wall,
         "world_seconds_per_s": steps * dt * world_count / wall,
-        "mode": "staged+cuda-graph" if cuda else "fused",
+        "mode": solver.mode + ("+cuda-graph" if cuda else ""),
         "substeps_per_launch": chunk,
     }
 
@@ -159,7 +151,10 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cpu", help="cpu, cuda:0 or 'all' (default cpu)")
     parser.add_argument("--worlds", default=None, help="comma-separated world counts")
-    parser.add_argument("--element-steps", type=float, default=3e7, help="work per configuration (default 3e7)")
+    parser.add_argument("--seconds", type=float, default=1.0, help="timed wall time per configuration [s]")
+    parser.add_argument(
+        "--modes", default=None, help="solver modes, comma-separated (default: fused on CPU; staged and fused on CUDA)"
+    )
     parser.add_argument("--no-peer", action="store_true", help="skip PyElastica")
     args = parser.parse_args(argv)
     devices = ["cpu", "cuda:0"] if args.device == "all" else [resolve_device(args.device)]
@@ -179,14 +174,16 @@ def main(argv=None) -> None:
             if args.worlds
             else ([1, 64, 1024, 4096, 16384, 65536] if cuda else [1, 64, 1024, 4096])
         )
+        modes = args.modes.split(",") if args.modes else (["staged", "fused"] if cuda else ["fused"])
         for w in worlds:
-            target = args.element_steps * (30 if cuda else 1)
-            chunk = 50 if cuda else int(min(500, max(5, target / (4 * 40 * w))))  # >= 2 calls of 2 launches
-            row = softsim_throughput(w, device, target_element_steps=target, chunk=chunk)
-            if w in peer and not cuda:
-                row["pyelastica_element_steps_per_s"] = peer[w]["element_steps_per_s"]
-                row["ratio_vs_pyelastica"] = row["element_steps_per_s"] / peer[w]["element_steps_per_s"]
-            print(json.dumps(row), flush=True)
+            for mode in modes:
+                # CPU: >= 4 launches of `chunk` steps per second of work; CUDA: 50-step graphs
+                chunk = 50 if cuda else int(min(500, max(5, 1e7 * args.seconds / (4 * 40 * w))))
+                row = softsim_throughput(w, device, seconds=args.seconds, chunk=chunk, mode=mode)
+                if w in peer and not cuda:
+                    row["pyelastica_element_steps_per_s"] = peer[w]["element_steps_per_s"]
+                    row["ratio_vs_pyelastica"] = row["element_steps_per_s"] / peer[w]["element_steps_per_s"]
+                print(json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":

@@ -271,3 +271,19 @@ def test_cli_pairs_weights_with_stores_and_trains(data, tmp_path, capsys):
     assert [s["weight"] for s in ckpt.extra["training"]["sources"]] == [1.0, 0.3]
     with pytest.raises(SystemExit):
         parser.parse_args(["train", "--weight", "0.3", "--data", "x", "--out", "y"])
+
+
+@pytest.mark.gpu
+def test_training_on_cuda_lowers_the_error_like_cpu_and_loads_anywhere(data, tmp_path):
+    """Same recipe on CUDA: the error falls as on CPU, and the checkpoint reloads on the CPU with equal rollouts."""
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device")
+    r = train(data["sim"], out=tmp_path / "cuda.pt", epochs=(10, 8, 8), hidden=(64, 64), **{**FIT, "device": "cuda"})
+    assert r.best_val_loss < 0.05 * r.initial_val_loss, (r.initial_val_loss, r.best_val_loss)
+    cpu = NeuralODE.load(r.checkpoint, map_location="cpu")
+    gpu = NeuralODE.load(r.checkpoint, map_location="cuda")
+    x0, U = torch.randn(1024, 4), torch.rand(1024, 20, 2)
+    with torch.no_grad():
+        X = gpu.rollout(x0.cuda(), U.cuda())  # K = 1024 candidates by H = 20 steps in one batched call
+        torch.testing.assert_close(X.cpu(), cpu.rollout(x0, U), rtol=1e-4, atol=1e-5)
+    assert X.shape == (1024, 20, 4)
