@@ -15,8 +15,11 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import math
+import os
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -412,6 +415,7 @@ def generate(
     device: str | None = None,
     seed: int = 0,
     world_count: int = 64,
+    workers: int | None = None,
     progress: bool = True,
 ) -> dict:
     """Roll out randomised episodes of ``robot`` and append them to the store at ``out``.
@@ -429,6 +433,9 @@ def generate(
         device: Warp device (see :func:`softsim.device.resolve_device`).
         seed: run seed; episode ``i`` is drawn from ``(seed, i)``.
         world_count: episodes simulated together in one batched plant.
+        workers: batches simulated at the same time, each by its own plant on its own thread (Warp's CPU
+            backend runs a kernel on one thread and releases the GIL while it runs). ``None``: the number
+            of CPU cores on ``cpu``, 1 on CUDA. The store is the same for any number of workers.
         progress: show a tqdm progress bar on stderr and print the throughput at the end.
 
     Returns:
@@ -474,7 +481,12 @@ def generate(
     )
     # Batches start at multiples of world_count, whatever is already stored, so that a world's batch
     # mates (and the plant seed they share) are the same in a fresh and in a resumed run.
-    for first in range((done // world_count) * world_count, episodes, world_count):
+    firsts = range((done // world_count) * world_count, episodes, world_count)
+    if workers is None:
+        workers = (os.cpu_count() or 1) if device == "cpu" else 1
+    workers = min(_check_count("workers", workers), max(len(firsts), 1))
+
+    def simulate(first: int):
         batch = list(range(first, min(first + world_count, episodes)))
         draws = [_draw_episode(entry, seed, i, row_count) for i in batch]
         params = {name: np.array([d[0][name] for d in draws]) for name in sorted(entry.parameter_ranges)}
@@ -487,6 +499,9 @@ def generate(
         for k in range(step_count):
             obs[:, k + 1] = _plant_obs(plant.step(act[:, k]), len(batch), entry, "step")
         plant.step(act[:, step_count])  # the last stored action is applied too; its outcome is not stored
+        return batch, draws, act, obs
+
+    def store_batch(batch, draws, act, obs) -> None:
         store.append_episodes(
             [
                 dict(
@@ -503,6 +518,25 @@ def generate(
             ]
         )
         bar.update(sum(i >= done for i in batch))
+
+    if workers == 1 or len(firsts) < 2:
+        for first in firsts:
+            store_batch(*simulate(first))
+    else:
+        # The first batch alone compiles and loads the robot's kernels; then `workers` batches run at a
+        # time and are stored in order, so that the store is the one a single worker writes.
+        store_batch(*simulate(firsts[0]))
+        pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="datagen")
+        pending: deque = deque()
+        try:
+            for first in firsts[1:]:
+                pending.append(pool.submit(simulate, first))
+                if len(pending) >= workers:
+                    store_batch(*pending.popleft().result())
+            while pending:
+                store_batch(*pending.popleft().result())
+        finally:  # on an error or an interruption, drop the batches not yet started
+            pool.shutdown(wait=True, cancel_futures=True)
     bar.close()
     wall = time.perf_counter() - start_time
     made = max(episodes - done, 0)
@@ -562,6 +596,9 @@ def add_cli(sub) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     p.add_argument("--world-count", type=int, default=64, help="episodes simulated together (default 64)")
+    p.add_argument(
+        "--workers", type=int, default=None, help="batches simulated at once (default: CPU cores on cpu, 1 on CUDA)"
+    )
     p.set_defaults(func=_run_cli)
 
 
@@ -574,5 +611,6 @@ def _run_cli(args) -> int:
         device=args.device,
         seed=args.seed,
         world_count=args.world_count,
+        workers=args.workers,
     )
     return 0

@@ -244,8 +244,40 @@ def test_same_seed_same_store_other_seed_other_store(tmp_path):
     assert not np.array_equal(a.episode(0).act, c.episode(0).act)
 
 
+@pytest.mark.parametrize("robot", ["toy_datagen", "arm"])
+def test_any_number_of_workers_writes_the_same_store(tmp_path, robot):
+    seconds = 1.0 if robot == "toy_datagen" else 0.1
+    kw = dict(episodes=7, seconds=seconds, device="cpu", seed=5, world_count=2, progress=False)
+    generate(robot, out=tmp_path / "one.zarr", workers=1, **kw)
+    generate(robot, out=tmp_path / "three.zarr", workers=3, **kw)
+    _stores_equal(*(DatasetStore.open(tmp_path / f"{n}.zarr", mode="r") for n in ("one", "three")))
+    with pytest.raises(ValueError, match="workers"):
+        generate(robot, out=tmp_path / "z.zarr", workers=0, **kw)
+
+
+def test_a_failing_worker_stops_the_run_with_the_earlier_batches_stored(tmp_path):
+    made = []
+
+    def flaky_plant(world_count, parameters, seed, device):
+        plant = PointMass(world_count, parameters, seed, device)
+        made.append(plant)
+        if len(made) == 3:
+            plant.fail_at_step = 3
+        return plant
+
+    flaky = dataclasses.replace(TOY, make_plant=flaky_plant)
+    kw = dict(episodes=12, seconds=1.0, device="cpu", seed=3, world_count=2, progress=False)
+    with pytest.raises(KeyboardInterrupt):
+        generate(flaky, out=tmp_path / "w.zarr", workers=2, **kw)
+    stored = len(DatasetStore.open(tmp_path / "w.zarr", mode="r"))
+    assert stored % 2 == 0 and 2 <= stored < 12 and len(made) < 6  # batches after the failure never started
+    generate("toy_datagen", out=tmp_path / "w.zarr", workers=2, **kw)  # and the run resumes
+    generate("toy_datagen", out=tmp_path / "one.zarr", workers=1, **kw)
+    _stores_equal(*(DatasetStore.open(tmp_path / f"{n}.zarr", mode="r") for n in ("one", "w")))
+
+
 def test_an_interrupted_run_resumes_to_the_same_store(tmp_path, monkeypatch):
-    kw = dict(episodes=10, seconds=1.0, device="cpu", seed=3, world_count=4, progress=False)
+    kw = dict(episodes=10, seconds=1.0, device="cpu", seed=3, world_count=4, workers=1, progress=False)
     generate("toy_datagen", out=tmp_path / "fresh.zarr", **kw)
 
     made = []
