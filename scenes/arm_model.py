@@ -28,7 +28,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -212,7 +211,6 @@ def build_arm_model(
     horizons: tuple[int, ...] = DEFAULT_RECIPE.horizons,
     hidden: tuple[int, ...] = DEFAULT_RECIPE.hidden,
     seed: int = DEFAULT_RECIPE.seed,
-    threads: int | None = None,
 ) -> Path:
     """Build (or find in the cache) the arm's Neural ODE and return its checkpoint path.
 
@@ -229,9 +227,6 @@ def build_arm_model(
             :func:`softsim.device.resolve_device`).
         progress: show the data-generation progress bar and print the training log and the report.
         episodes, seconds, epochs, horizons, hidden, seed: the recipe (see :class:`ArmModelRecipe`).
-        threads: CPU threads of the build: the data generation's workers and the training's torch
-            threads (restored afterwards); ``None``: every CPU core. Results depend on the torch thread
-            count in float32 rounding only.
 
     Returns:
         Path of the checkpoint; load it with ``control.node.NeuralODE.load(path, robot="arm")``.
@@ -246,19 +241,15 @@ def build_arm_model(
     if out.exists():
         return out
     say = print if progress else (lambda _line: None)
-    if threads is None:
-        threads = os.cpu_count() or 1
-    _check_int("threads", threads, 1)
-    store, datagen_stats = _simulated_store(cache_dir, recipe, device=device, progress=progress, workers=threads)
+    store, datagen_stats = _simulated_store(cache_dir, recipe, device=device, progress=progress)
     out.parent.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.stem + ".training.pt")
-    result, train_cpu, train_wall = _train(store, recipe, out=partial, device=device, log=say, threads=threads)
+    result, train_cpu, train_wall = _train(store, recipe, out=partial, device=device, log=say)
     report = {
         "recipe": recipe.description(),
         "datagen": datagen_stats,
         "train_cpu_s": train_cpu,
         "train_wall_s": train_wall,
-        "threads": threads,
         "tip_rmse_m": {str(t): v for t, v in tip_rmse(result.horizon_rmse, arm_datagen.CONTROL_DT).items()},
     }
     _save(result, [store], out, report)
@@ -369,11 +360,10 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
-def _simulated_store(cache_dir, recipe: ArmModelRecipe, *, device, progress, workers=None):
+def _simulated_store(cache_dir, recipe: ArmModelRecipe, *, device, progress):
     """The recipe's store (generated or resumed as needed) and the generation's measured cost."""
     from softsim.datagen import generate
     from softsim.datasets import DatasetStore, DatasetView
-    from softsim.device import resolve_device
 
     path = data_path(cache_dir, recipe)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -390,7 +380,6 @@ def _simulated_store(cache_dir, recipe: ArmModelRecipe, *, device, progress, wor
             device=device,
             seed=recipe.seed,
             world_count=recipe.world_count,
-            workers=workers if resolve_device(device) == "cpu" else 1,
             progress=progress,
         )
         made = stats["episodes"]
@@ -406,29 +395,22 @@ def _simulated_store(cache_dir, recipe: ArmModelRecipe, *, device, progress, wor
     return store, stats
 
 
-def _train(store, recipe: ArmModelRecipe, *, out: Path, device, log, threads: int):
-    import torch
-
+def _train(store, recipe: ArmModelRecipe, *, out: Path, device, log):
     from control.training import train
 
-    before = torch.get_num_threads()
-    torch.set_num_threads(threads)
     cpu, wall = time.process_time(), time.perf_counter()
-    try:
-        result = train(
-            store,
-            out=out,
-            epochs=recipe.epochs,
-            horizons=recipe.horizons,
-            hidden=recipe.hidden,
-            lr=recipe.lr,
-            batch_size=recipe.batch_size,
-            seed=recipe.seed,
-            device=device,
-            log=log,
-        )
-    finally:
-        torch.set_num_threads(before)
+    result = train(
+        store,
+        out=out,
+        epochs=recipe.epochs,
+        horizons=recipe.horizons,
+        hidden=recipe.hidden,
+        lr=recipe.lr,
+        batch_size=recipe.batch_size,
+        seed=recipe.seed,
+        device=device,
+        log=log,
+    )
     return result, time.process_time() - cpu, time.perf_counter() - wall
 
 
@@ -487,8 +469,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--hidden", type=_ints, default=DEFAULT_RECIPE.hidden)
     p.add_argument("--seed", type=int, default=DEFAULT_RECIPE.seed)
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default as softsim datagen)")
-    p.add_argument("--threads", type=int, default=None, help="CPU threads of the build (default: every core)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1, docs/learning.md)")
     args = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(args.threads)
     cached = checkpoint_path(
         args.cache_dir,
         ArmModelRecipe(
@@ -509,7 +494,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         horizons=args.horizons,
         hidden=args.hidden,
         seed=args.seed,
-        threads=args.threads,
     )
     report = path.with_suffix(".json")
     if cached and report.exists():  # a fresh build has printed its report already
