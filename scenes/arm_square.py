@@ -69,6 +69,11 @@ PLANTS = ("sim",)
 """Plants the scene runs on: ``sim`` is the Warp arm (``softsim.arm.plant.ArmPlant``)."""
 
 CONTROLLERS = ("sbmpc-cbf", "no-cbf", "pid")
+
+MODEL_RECIPE = {"episodes": 400, "epochs": (10, 6, 2), "horizons": (1, 5, 20)}
+"""The scene's model: :func:`scenes.arm_model.build_arm_model` with 400 episodes and the curriculum
+1, 5, 20 (the controller looks 6 periods ahead). It trains in about 2 minutes 45 s of CPU instead of the
+default recipe's 8 minutes (docs/scenes.md, "First run"), so that the first run fits 10 minutes on two cores."""
 """The controllers compared, in table order: ours, ours without the CBF, PID."""
 
 STATE_DIM = len(arm_datagen.STATE_NAMES)  # 10: tip position, tip velocity, capstan angles
@@ -684,6 +689,7 @@ def simulate(
     seconds: float | None = None,
     device: str | None = None,
     recorder=None,
+    keep_frames: bool = False,
     progress: bool = False,
 ) -> dict:
     """Run ``trials`` trials of every controller in ``controllers``; return the raw per-period records.
@@ -699,6 +705,8 @@ def simulate(
         device: Warp device of the plants (and the torch device of the controllers when it is CUDA).
         recorder: an optional :class:`softsim.viz.ArmRecorder`: trial 0 of the first controller's rod, the
             reference and the tube, and trial 0's TSF of every controller are logged to it.
+        keep_frames: also return trial 0's rod of the first controller per period (``"frames"``: a list of
+            (node positions (N + 1, 3), tendon tensions (4,))), for :func:`record_result` later.
         progress: show a progress bar.
 
     Returns:
@@ -876,7 +884,7 @@ def simulate(
         g.tip.append(tip)
         g.observed.append(obs[g.name][:, :3].copy())
         g.tsf.append(tube.tsf(tip[:, :2], k))
-        if g is groups[0] and recorder is not None:
+        if g is groups[0] and collect:
             frames.append((g.plant.node_positions()[0], g.plant.state.tendon_tension.numpy()[0]))
 
     # The groups are independent, so they run staggered: while one group's plant steps on the second core
@@ -884,7 +892,8 @@ def simulate(
     # round again its step is done. Each sampling group rolls all its trials out in one Neural ODE call.
     stepping: dict = {}
     frames: list = []
-    if recorder is not None:
+    collect = recorder is not None or keep_frames
+    if collect:
         frames.append((groups[0].plant.node_positions()[0], groups[0].plant.state.tendon_tension.numpy()[0]))
     bar = tqdm(total=steps, unit="period", disable=not progress, desc="arm-square")
     with _plant_executor(device) as pool:
@@ -900,12 +909,7 @@ def simulate(
         for g in groups:
             observe_step(g, steps)
     bar.close()
-    if recorder is not None:
-        _log_static(recorder, task, float(groups[0].tip[0][0, 2]))
-        for k, (nodes, tension) in enumerate(frames):
-            recorder.log_arm(k, k * dt, nodes, tension)
-            recorder.log_scalars("tsf", [1e3 * float(g.tsf[k][0]) for g in groups])
-    return {
+    result = {
         "parameters": parameters,
         "steps": steps,
         "reference": reference_xy[: steps + 1],
@@ -927,6 +931,64 @@ def simulate(
             for g in groups
         },
     }
+    if collect:
+        result["frames"] = frames
+    if recorder is not None:
+        record_result(recorder, result, task)
+    return result
+
+
+def record_result(recorder, result: dict, task: SquareTask) -> None:
+    """Log a result of :func:`simulate` (with ``"frames"``) to ``recorder``: the tube and the reference,
+    the first controller's trial-0 rod per period, and trial 0's TSF of every controller [mm]."""
+    groups = list(result["groups"].values())
+    _log_static(recorder, task, float(groups[0]["tip"][0, 0, 2]))
+    for k, (nodes, tension) in enumerate(result["frames"]):
+        recorder.log_arm(k, k * task.control_dt, nodes, tension)
+        recorder.log_scalars("tsf", [1e3 * float(g["tsf"][0, k]) for g in groups])
+
+
+def _simulate_lane(model_path: str, threads: int, kwargs: dict) -> dict:
+    """:func:`simulate` in a worker process: one torch thread, the model loaded from its checkpoint."""
+    from control.node import NeuralODE
+
+    torch.set_num_threads(threads)
+    net = NeuralODE.load(model_path, robot="arm", state_dim=STATE_DIM, action_dim=ACTION_DIM)
+    return simulate(net, **kwargs)
+
+
+def simulate_lanes(model_path, *, processes: int, progress: bool = False, keep_frames: bool = False, **kwargs) -> dict:
+    """:func:`simulate` with the controllers split over ``processes`` processes; the same records.
+
+    The controller groups share nothing but their seeds (each trial's arm, the camera noise and the
+    samplers are drawn from the run seed alone), so each process runs a subset: the first controller in
+    this process (with the progress bar and the frames), the others spread over worker processes (spawned,
+    one torch thread each). On the 2-core CPU this puts the two sampling controllers on separate cores.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from control.node import NeuralODE
+
+    controllers = tuple(kwargs.pop("controllers", CONTROLLERS))
+    lanes = [list(controllers[i::processes]) for i in range(min(processes, len(controllers)))]
+    net = NeuralODE.load(model_path, robot="arm", state_dim=STATE_DIM, action_dim=ACTION_DIM)
+    if len(lanes) == 1:
+        return simulate(net, controllers=controllers, progress=progress, keep_frames=keep_frames, **kwargs)
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=len(lanes) - 1, mp_context=context) as pool:
+        futures = [
+            pool.submit(_simulate_lane, str(model_path), torch.get_num_threads(), {**kwargs, "controllers": lane})
+            for lane in lanes[1:]
+        ]
+        first = simulate(net, controllers=lanes[0], progress=progress, keep_frames=keep_frames, **kwargs)
+        others = [f.result() for f in futures]
+    results = [first, *others]
+    merged = {k: v for k, v in first.items() if k not in ("groups", "eps", "rollout_misses")}
+    merged["eps"] = next((r["eps"] for r in results if r["eps"] is not None), None)
+    merged["rollout_misses"] = sum(r["rollout_misses"] for r in results)
+    merged["groups"] = {c: next(r["groups"][c] for r in results if c in r["groups"]) for c in controllers}
+    return merged
 
 
 # --------------------------------------------------------------------------------------------- metrics
@@ -1122,6 +1184,7 @@ def run_arm_square(
     settings: ControllerConfig | None = None,
     controllers=CONTROLLERS,
     record: bool = True,
+    processes: int | None = None,
     progress: bool = True,
     log=print,
 ) -> dict:
@@ -1138,11 +1201,13 @@ def run_arm_square(
             :func:`default_cache_dir`).
         model: a checkpoint path to use instead of the cached arm model.
         model_recipe: keyword arguments of :func:`scenes.arm_model.build_arm_model` (episodes, seconds,
-            epochs, horizons, hidden, seed); ``None`` is its default recipe.
+            epochs, horizons, hidden, seed); ``None`` is :data:`MODEL_RECIPE`.
         seconds: trial length [s] (default: the whole task, 42.5 s).
         task, trial_config, settings: scene configuration (defaults: the paper's task, docs/scenes.md).
         controllers: a subset of :data:`CONTROLLERS`.
         record: write the rerun recording (needs rerun-sdk).
+        processes: processes the controllers are spread over (:func:`simulate_lanes`; the records are
+            the same for any count); ``None``: 2 on a CPU device with at least 2 cores, else 1.
         progress: progress bars and the model build's log.
         log: called with each line of the report (the table); ``None`` is silent.
 
@@ -1167,41 +1232,50 @@ def run_arm_square(
     settings = settings or ControllerConfig()
     if seconds is not None:
         check_positive("seconds", seconds, "s")
+    if processes is None:
+        from softsim.device import resolve_device
+
+        processes = 2 if resolve_device(device) == "cpu" and (os.cpu_count() or 1) >= 2 else 1
+    if isinstance(processes, bool) or not isinstance(processes, int | np.integer) or processes < 1:
+        raise ValueError(f"processes = {processes!r} must be an integer >= 1")
     started = time.perf_counter()
     if model is None:
         from scenes.arm_model import build_arm_model
 
         model = build_arm_model(
-            Path(cache_dir or default_cache_dir()) / "arm", device=device, progress=progress, **(model_recipe or {})
+            Path(cache_dir or default_cache_dir()) / "arm",
+            device=device,
+            progress=progress,
+            **(MODEL_RECIPE if model_recipe is None else model_recipe),
         )
     model_path = Path(model)
-    net = NeuralODE.load(model_path, robot="arm", state_dim=STATE_DIM, action_dim=ACTION_DIM)
+    NeuralODE.load(model_path, robot="arm", state_dim=STATE_DIM, action_dim=ACTION_DIM)  # refuses a misfit
     model_s = time.perf_counter() - started
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    recorder = None
+    result = simulate_lanes(
+        model_path,
+        processes=int(processes),
+        keep_frames=record,
+        progress=progress,
+        trials=trials,
+        seed=seed,
+        task=task,
+        trial_config=trial_config,
+        settings=settings,
+        controllers=controllers,
+        seconds=seconds,
+        device=device,
+    )
     if record:
         from softsim.viz import ArmRecorder
 
         recorder = ArmRecorder(
             out / "arm-square.rrd", app_id="softsim_arm_square", series={"tsf": [f"{c} [mm]" for c in controllers]}
         )
-    try:
-        result = simulate(
-            net,
-            trials=trials,
-            seed=seed,
-            task=task,
-            trial_config=trial_config,
-            settings=settings,
-            controllers=controllers,
-            seconds=seconds,
-            device=device,
-            recorder=recorder,
-            progress=progress,
-        )
-    finally:
-        if recorder is not None:
+        try:
+            record_result(recorder, result, task)
+        finally:
             recorder.close()
     metrics = summarize(result, task)
     report = {

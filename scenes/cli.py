@@ -30,6 +30,12 @@ def add_cli(sub) -> None:
         default=1,
         help="torch CPU threads (default 1: the plants step on a second core meanwhile, docs/scenes.md)",
     )
+    p.add_argument(
+        "--processes",
+        type=int,
+        default=None,
+        help="processes the controllers are spread over (default: 2 on a CPU device with 2 or more cores)",
+    )
     p.set_defaults(func=_run_arm_square)
 
 
@@ -51,5 +57,6 @@ def _run_arm_square(args) -> int:
         model=args.model,
         seconds=args.seconds,
         record=not args.no_recording,
+        processes=args.processes,
     )
     return 0

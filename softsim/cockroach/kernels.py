@@ -403,6 +403,37 @@ def rk4(y: vec7d, foot: wp.vec2d, t0: wp.float64, h: wp.float64, body: Body, ref
 # ---------------------------------------------------------------------------------------------- kernels
 
 
+@wp.func
+def reset_animal(
+    p: CockroachParams,
+    w: int,
+    gain_out: wp.array(dtype=float),
+    walking_out: wp.array(dtype=wp.int32),
+    heading_noise_out: wp.array(dtype=float),
+    train_steps_left_out: wp.array(dtype=wp.int32),
+    response_kind_out: wp.array(dtype=wp.int32),
+    response_sign_out: wp.array(dtype=float),
+    response_scale_out: wp.array(dtype=float),
+    response_amplitude_out: wp.array(dtype=float),
+    response_latency_out: wp.array(dtype=float),
+    response_elapsed_out: wp.array(dtype=float),
+    rng_out: wp.array(dtype=wp.uint32),
+):
+    """World w's animal at rest (either template): full gain, walking, no train or response under way."""
+    rng = wp.rand_init(p.rng_seed[w % p.rng_seed.shape[0]])
+    gain_out[w] = 1.0
+    walking_out[w] = 1
+    heading_noise_out[w] = p.response.heading_noise_std * wp.randn(rng)  # stationary OU start
+    train_steps_left_out[w] = 0
+    response_kind_out[w] = RESPONSE_NONE
+    response_sign_out[w] = 0.0
+    response_scale_out[w] = 0.0
+    response_amplitude_out[w] = 0.0
+    response_latency_out[w] = 0.0
+    response_elapsed_out[w] = 0.0
+    rng_out[w] = rng
+
+
 @wp.kernel
 def reset_legged_kernel(
     # Model:
@@ -449,18 +480,21 @@ def reset_legged_kernel(
     step_count_out[w] = 0
     speed_reference_out[w] = speed
     heading_reference_out[w] = zero
-    rng = wp.rand_init(p.rng_seed[w % p.rng_seed.shape[0]])
-    gain_out[w] = 1.0
-    walking_out[w] = 1
-    heading_noise_out[w] = p.response.heading_noise_std * wp.randn(rng)  # stationary OU start
-    train_steps_left_out[w] = 0
-    response_kind_out[w] = RESPONSE_NONE
-    response_sign_out[w] = 0.0
-    response_scale_out[w] = 0.0
-    response_amplitude_out[w] = 0.0
-    response_latency_out[w] = 0.0
-    response_elapsed_out[w] = 0.0
-    rng_out[w] = rng
+    reset_animal(
+        p,
+        w,
+        gain_out,
+        walking_out,
+        heading_noise_out,
+        train_steps_left_out,
+        response_kind_out,
+        response_sign_out,
+        response_scale_out,
+        response_amplitude_out,
+        response_latency_out,
+        response_elapsed_out,
+        rng_out,
+    )
 
 
 @wp.kernel
@@ -488,18 +522,21 @@ def reset_averaged_kernel(
     body_position_out[w] = wp.vec2(0.0, 0.0)
     body_heading_out[w] = 0.0
     body_speed_out[w] = float(p.initial_speed)
-    rng = wp.rand_init(p.rng_seed[w % p.rng_seed.shape[0]])
-    gain_out[w] = 1.0
-    walking_out[w] = 1
-    heading_noise_out[w] = p.response.heading_noise_std * wp.randn(rng)  # stationary OU start
-    train_steps_left_out[w] = 0
-    response_kind_out[w] = RESPONSE_NONE
-    response_sign_out[w] = 0.0
-    response_scale_out[w] = 0.0
-    response_amplitude_out[w] = 0.0
-    response_latency_out[w] = 0.0
-    response_elapsed_out[w] = 0.0
-    rng_out[w] = rng
+    reset_animal(
+        p,
+        w,
+        gain_out,
+        walking_out,
+        heading_noise_out,
+        train_steps_left_out,
+        response_kind_out,
+        response_sign_out,
+        response_scale_out,
+        response_amplitude_out,
+        response_latency_out,
+        response_elapsed_out,
+        rng_out,
+    )
 
 
 @wp.kernel

@@ -337,6 +337,25 @@ def test_same_seed_same_metrics(cache):
     assert not np.array_equal(a["groups"]["no-cbf"]["tip"], c["groups"]["no-cbf"]["tip"])
 
 
+def test_controllers_spread_over_processes_give_the_same_records(cache):
+    _root, checkpoint = cache
+    from control.node import NeuralODE
+
+    kw = dict(trials=2, seed=3, seconds=0.4, settings=TINY_SETTINGS)
+    single = sq.simulate(NeuralODE.load(checkpoint), keep_frames=True, **kw)
+    spread = sq.simulate_lanes(checkpoint, processes=2, keep_frames=True, **kw)
+    assert list(spread["groups"]) == list(sq.CONTROLLERS)
+    assert spread["eps"] == single["eps"] and spread["parameters"] == single["parameters"]
+    for name in sq.CONTROLLERS:
+        for key, value in single["groups"][name].items():
+            if key != "step_s":  # wall times
+                np.testing.assert_array_equal(spread["groups"][name][key], value, err_msg=f"{name} {key}")
+    assert len(spread["frames"]) == len(single["frames"]) == single["steps"] + 1
+    for (na, ta), (nb, tb) in zip(spread["frames"], single["frames"], strict=True):
+        np.testing.assert_array_equal(na, nb)
+        np.testing.assert_array_equal(ta, tb)
+
+
 # ------------------------------------------------------------------------------------------ bad input
 @pytest.mark.parametrize(
     ("kwargs", "fragment"),
@@ -346,6 +365,7 @@ def test_same_seed_same_metrics(cache):
         ({"plant": "hardware"}, "plant = 'hardware' is not one of the plants this scene runs on: sim"),
         ({"seed": -1}, "seed = -1"),
         ({"seconds": 0.0}, "seconds"),
+        ({"processes": 0}, "processes = 0 must be an integer >= 1"),
     ],
 )
 def test_bad_arguments_are_refused_before_anything_runs(kwargs, fragment, tmp_path):
