@@ -181,13 +181,61 @@ class NeuralODE(nn.Module):
         U = self._as_input(U, "U", (U.shape[1], self.action_dim))
         if U.shape[0] != x.shape[0]:
             raise ValueError(f"x0 and U must have the same batch size K, got {x.shape[0]} and {U.shape[0]}")
+        if U.shape[1] == 0:
+            return x.new_zeros((x.shape[0], 0, self.state_dim))
+        if self._foldable() and not torch.is_grad_enabled():
+            return self._rollout_folded(x, U)
         states = []
         for k in range(U.shape[1]):
             x = self._step(x, U[:, k])
             states.append(x)
-        if not states:
-            return x.new_zeros((x.shape[0], 0, self.state_dim))
         return torch.stack(states, dim=1)
+
+    def _foldable(self) -> bool:
+        """The built-in RK4 on this class's own MLP vector field (a subclass may define another field)."""
+        return self.solver == "rk4" and bool(self.hidden) and type(self).vector_field is NeuralODE.vector_field
+
+    def _rollout_folded(self, x: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
+        """RK4 rollout without autograd, the normalisation folded into the first and last layers.
+
+        The same function as :meth:`_step` repeated (equal up to float rounding), in fewer operations:
+        ``W1 [(x - mx) / sx, (u - mu) / su] + b1 = Wx' x + (Wu' u + b1')``, and the input's part
+        ``Wu' u + b1'`` is one matrix product for all H steps (u is held over each period, so the four RK4
+        stages share it); the output's ``dxdt_mean + dxdt_std * (.)`` is folded into the last layer; the
+        hidden activations are computed in place.
+        """
+        n = self.state_dim
+        linear = [layer for layer in self.mlp if isinstance(layer, nn.Linear)]
+        first, last = linear[0], linear[-1]
+        wx = (first.weight[:, :n] / self.x_std).T.contiguous()  # (n, h1)
+        wu = first.weight[:, n:] / self.u_std  # (h1, m)
+        b1 = first.bias - wu @ self.u_mean - (first.weight[:, :n] / self.x_std) @ self.x_mean
+        hidden = [(layer.weight.T, layer.bias) for layer in linear[1:-1]]
+        w_out = (last.weight * self.dxdt_std[:, None]).T.contiguous()
+        b_out = last.bias * self.dxdt_std + self.dxdt_mean
+        K, H, m = U.shape
+        # (H, K, h1): the input's part of the first layer, per step
+        drive = torch.addmm(b1, U.transpose(0, 1).reshape(H * K, m), wu.T).reshape(H, K, -1)
+
+        def field(z: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+            a = torch.addmm(c, z, wx).tanh_()
+            for w, b in hidden:
+                a = torch.addmm(b, a, w).tanh_()
+            return torch.addmm(b_out, a, w_out)
+
+        h = self.dt / self.substeps
+        X = torch.empty((K, H, n), dtype=x.dtype, device=x.device)
+        for k in range(H):
+            c = drive[k]
+            for _ in range(self.substeps):
+                k1 = field(x, c)
+                k2 = field(torch.add(x, k1, alpha=0.5 * h), c)
+                k3 = field(torch.add(x, k2, alpha=0.5 * h), c)
+                k4 = field(torch.add(x, k3, alpha=h), c)
+                k1.add_(k2, alpha=2.0).add_(k3, alpha=2.0).add_(k4)
+                x = torch.add(x, k1, alpha=h / 6.0)
+            X[:, k] = x
+        return X
 
     def forward(self, x0, U) -> torch.Tensor:
         """Same as :meth:`rollout`."""

@@ -112,6 +112,28 @@ def test_gradients_stay_finite_over_a_long_rollout():
     assert all(torch.isfinite(p.grad).all() for p in model.parameters())
 
 
+@pytest.mark.parametrize(("hidden", "substeps"), [((128, 128, 128), 1), ((32,), 3)])
+def test_inference_rollout_with_folded_normalisation_equals_the_differentiable_one(hidden, substeps):
+    """Without autograd the rollout folds the normalisation into the layers: the same map, float rounding aside."""
+    torch.manual_seed(4)
+    model = NeuralODE(10, 4, dt=0.02, hidden=hidden, substeps=substeps)
+    model.set_normalization(
+        x_mean=torch.randn(10),
+        x_std=torch.rand(10) + 0.2,
+        u_mean=torch.randn(4),
+        u_std=torch.rand(4) + 0.2,
+        dxdt_mean=torch.randn(10),
+        dxdt_std=torch.rand(10) + 0.2,
+    )
+    x0, U = torch.randn(64, 10), torch.randn(64, 20, 4)
+    reference = model.rollout(x0, U)  # autograd on: the plain RK4 steps
+    assert reference.requires_grad
+    with torch.inference_mode():
+        folded = model.rollout(x0, U)
+    torch.testing.assert_close(folded, reference.detach(), rtol=1e-5, atol=1e-5)
+    assert not torch.equal(folded, torch.zeros_like(folded))
+
+
 def test_batched_rollout_k1024_h20_in_one_call():
     torch.manual_seed(2)
     model = NeuralODE(4, 2, dt=0.05)
