@@ -9,16 +9,16 @@ mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$out/card.txt"
 if [[ $part == rod || $part == all ]]; then
-  timeout 100 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.3 2>&1 | tee "$out/rod_gpu.jsonl"
+  timeout 90 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.2 2>&1 | tee "$out/rod_gpu.jsonl"
 fi
 if [[ $part == others || $part == all ]]; then
-  timeout 90 python benchmarks/controller_latency.py --devices cuda:0 --steps 20 --warmup 5 --max-wait 3 2>&1 \
+  timeout 80 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 2>&1 \
     | tee "$out/controller_gpu.jsonl"
-  timeout 70 python benchmarks/fish_cockroach_throughput.py --device cuda:0 --seconds 0.3 2>&1 \
+  timeout 50 python benchmarks/fish_cockroach_throughput.py --device cuda:0 --seconds 0.2 2>&1 \
     | tee "$out/fish_cockroach_gpu.jsonl"
 fi
 if [[ $part == tests || $part == all ]]; then
-  timeout 160 python -m pytest -m gpu -q --durations=8 tests/softsim/test_arm_gpu.py tests/softsim/test_fish.py \
+  timeout 120 python -m pytest -m gpu -q --durations=8 tests/softsim/test_arm_gpu.py tests/softsim/test_fish.py \
     tests/softsim/test_cockroach.py tests/control/test_node.py tests/control/test_training.py \
     tests/control/test_controller.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 30
 fi
