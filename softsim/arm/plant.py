@@ -26,6 +26,11 @@ class ArmPlant:
             ``control_dt`` into whole substeps.
         camera: tip camera model (noise-free, no latency by default).
         parameters: per-world overrides passed to :meth:`Model.from_config` (e.g. ``youngs_modulus``).
+        max_tip_speed: plausibility bound [m/s] on the true tip's mean speed over one control period;
+            a step that moves any tip faster raises (``None`` turns the check off). The default, 10 m/s,
+            is ten times the fastest period of the arm's data-generation excitation (20 mm in 20 ms) and
+            below the 23 m/s of the rod flip in docs/learning.md ("The flip"), a jump with finite
+            numbers that no other check sees.
     """
 
     def __init__(
@@ -39,9 +44,11 @@ class ArmPlant:
         dt: float | None = None,
         camera: CameraConfig | None = None,
         parameters: dict | None = None,
+        max_tip_speed: float | None = 10.0,
     ):
         self.config = config or RodArmConfig()
         self.control_dt = check_positive("control_dt", control_dt, "s")
+        self.max_tip_speed = None if max_tip_speed is None else check_positive("max_tip_speed", max_tip_speed, "m/s")
         base = self.config.default_dt if dt is None else self.config.check_dt(dt)
         self.substeps = max(1, math.ceil(control_dt / base - 1e-9))
         self.sim_dt = self.config.check_dt(control_dt / self.substeps)
@@ -54,6 +61,7 @@ class ArmPlant:
         self._control = self.model.control()
         self.state = self.model.state()
         self._next = self.model.state()
+        self._tip = observe(self.model, self.state)[:, :3].copy()
         self.time = 0.0
 
     @property
@@ -75,20 +83,38 @@ class ArmPlant:
         if seed is not None:
             self.seed = seed
         self.camera.reset(self.seed)
-        return self.camera(observe(self.model, self.state))
+        truth = observe(self.model, self.state)
+        self._tip = truth[:, :3].copy()
+        return self.camera(truth)
 
     def step(self, u) -> np.ndarray:
         """Hold capstan commands ``u`` (world_count, 4) [rad] for one control period; return the observation.
 
         Raises:
             ValueError: ``u`` has the wrong shape, a NaN, or an angle outside the actuator range.
-            FloatingPointError: the simulation produced a non-finite state.
+            FloatingPointError: the simulation produced a non-finite state, or a tip moved faster than
+                ``max_tip_speed`` (the state stays as the step left it, for inspection).
         """
         self.model.set_commands(self._control, u)
         self.solver.step(self.model, self.state, self._next, self._control, self.sim_dt, self.substeps)
         self.state, self._next = self._next, self.state
         self.time += self.control_dt
-        return self.camera(observe(self.model, self.state))
+        truth = observe(self.model, self.state)
+        tip = truth[:, :3]
+        if self.max_tip_speed is not None:
+            speed = np.linalg.norm(tip - self._tip, axis=1) / self.control_dt
+            fast = np.flatnonzero(speed > self.max_tip_speed)
+            if fast.size:
+                w = int(fast[np.argmax(speed[fast])])
+                raise FloatingPointError(
+                    f"arm world {w}: the tip moved {1e3 * speed[w] * self.control_dt:.1f} mm in one "
+                    f"{1e3 * self.control_dt:g} ms period ({speed[w]:.1f} m/s > max_tip_speed = "
+                    f"{self.max_tip_speed:g} m/s) at t = {self.time:.3f} s ({fast.size} world(s) in all): "
+                    f"not a plausible motion of the arm (e.g. the rod flipped over, docs/learning.md 'The "
+                    f"flip'); use gentler commands or a smaller solver dt"
+                )
+        self._tip = tip.copy()
+        return self.camera(truth)
 
     def node_positions(self) -> np.ndarray:
         """Current node positions [m], shape (world_count, node_count, 3) (for visualisation)."""

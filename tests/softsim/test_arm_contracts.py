@@ -104,6 +104,30 @@ def test_a_diverged_state_is_reported_not_carried_on():
         observe(model, state)
 
 
+def test_an_implausibly_fast_tip_is_reported_with_its_world():
+    # A jump with finite numbers (the rod flip of docs/learning.md) passes the finiteness check; the plant's
+    # speed bound catches it. Here a displaced tip stands in for the jump: world 1's nodes are moved 0.3 m
+    # (15 m/s over a 20 ms period) between two steps; world 0 and the default plant see nothing unusual.
+    plant = ArmPlant(CONFIG, world_count=2)
+    plant.reset()
+    pull = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    for _ in range(10):
+        plant.step(pull)  # a full tendon pull from rest stays far below 10 m/s
+    x = plant.state.node_position.numpy()
+    x[1] += (0.3, 0.0, 0.0)
+    plant.state.node_position.assign(x)
+    with pytest.raises(FloatingPointError, match=r"arm world 1: the tip moved .* > max_tip_speed = 10 m/s"):
+        plant.step(pull)
+    unchecked = ArmPlant(CONFIG, world_count=1, max_tip_speed=None)
+    unchecked.reset()
+    x = unchecked.state.node_position.numpy()
+    x[0] += (0.3, 0.0, 0.0)
+    unchecked.state.node_position.assign(x)
+    unchecked.step(pull[:1])
+    with pytest.raises(ValueError, match="max_tip_speed"):
+        ArmPlant(CONFIG, max_tip_speed=0.0)
+
+
 # ---- batching, determinism, symmetry ---------------------------------------------------------------
 @pytest.mark.parametrize("mode", ["fused", "staged"])
 def test_world_i_of_a_batch_equals_a_single_world_run_bit_for_bit(mode):
