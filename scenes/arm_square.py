@@ -962,8 +962,9 @@ def simulate_lanes(model_path, *, processes: int, progress: bool = False, keep_f
 
     The controller groups share nothing but their seeds (each trial's arm, the camera noise and the
     samplers are drawn from the run seed alone), so each process runs a subset: the first controller in
-    this process (with the progress bar and the frames), the others spread over worker processes (spawned,
-    one torch thread each). On the 2-core CPU this puts the two sampling controllers on separate cores.
+    this process (with the progress bar and the frames; it keeps its torch thread setting, which
+    ``softsim run`` sets to one), the others spread over worker processes (spawned, one torch thread
+    each). On the 2-core CPU this puts the two sampling controllers on separate cores.
     """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
@@ -978,8 +979,7 @@ def simulate_lanes(model_path, *, processes: int, progress: bool = False, keep_f
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=len(lanes) - 1, mp_context=context) as pool:
         futures = [
-            pool.submit(_simulate_lane, str(model_path), torch.get_num_threads(), {**kwargs, "controllers": lane})
-            for lane in lanes[1:]
+            pool.submit(_simulate_lane, str(model_path), 1, {**kwargs, "controllers": lane}) for lane in lanes[1:]
         ]
         first = simulate(net, controllers=lanes[0], progress=progress, keep_frames=keep_frames, **kwargs)
         others = [f.result() for f in futures]
