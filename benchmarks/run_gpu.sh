@@ -8,16 +8,25 @@ part=${2:-all}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$out/card.txt"
+# Compile the kernel modules for this card into Warp's kernel cache, one process each, in the background:
+# NVRTC takes about two minutes for the fish module (tests/softsim/test_cuda_codegen.py), which would
+# otherwise eat into the fish benchmark's and the tests' time limits.
+for m in softsim.arm.kernels softsim.fish.kernels softsim.cockroach.kernels; do
+  python -c "import importlib, warp as wp; wp.config.quiet = True; wp.init(); \
+wp.compile_aot_module(importlib.import_module('$m'), device='cuda:0')" >"$out/compile_${m//./_}.log" 2>&1 &
+done
 if [[ $part == rod || $part == all ]]; then
   timeout 90 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.2 2>&1 | tee "$out/rod_gpu.jsonl"
 fi
 if [[ $part == others || $part == all ]]; then
   timeout 80 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 2>&1 \
     | tee "$out/controller_gpu.jsonl"
+  wait  # the kernel modules are compiled
   timeout 50 python benchmarks/fish_cockroach_throughput.py --device cuda:0 --seconds 0.2 2>&1 \
     | tee "$out/fish_cockroach_gpu.jsonl"
 fi
 if [[ $part == tests || $part == all ]]; then
+  wait
   timeout 120 python -m pytest -m gpu -q --durations=8 tests/softsim/test_arm_gpu.py tests/softsim/test_fish.py \
     tests/softsim/test_cockroach.py tests/control/test_node.py tests/control/test_training.py \
     tests/control/test_controller.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 30
