@@ -69,12 +69,12 @@ PLANTS = ("sim",)
 """Plants the scene runs on: ``sim`` is the Warp arm (``softsim.arm.plant.ArmPlant``)."""
 
 CONTROLLERS = ("sbmpc-cbf", "no-cbf", "pid")
+"""The controllers compared, in table order: ours, ours without the CBF, PID."""
 
 MODEL_RECIPE = {"episodes": 400, "epochs": (10, 6, 2), "horizons": (1, 5, 20)}
 """The scene's model: :func:`scenes.arm_model.build_arm_model` with 400 episodes and the curriculum
 1, 5, 20 (the controller looks 6 periods ahead). It trains in 140-165 s of CPU instead of the
 default recipe's 8 minutes (docs/scenes.md, "First run"), so that the first run fits 10 minutes on two cores."""
-"""The controllers compared, in table order: ours, ours without the CBF, PID."""
 
 STATE_DIM = len(arm_datagen.STATE_NAMES)  # 10: tip position, tip velocity, capstan angles
 ACTION_DIM = TENDON_COUNT  # the model's inputs: the four capstan commands
