@@ -453,6 +453,8 @@ def generate(
     entry = robot if isinstance(robot, RobotEntry) else get_robot(robot)
     episodes = _check_count("episodes", episodes)
     world_count = _check_count("world_count", world_count)
+    if workers is not None:
+        workers = _check_count("workers", workers)
     seconds = check_positive("seconds", seconds, "s")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
@@ -484,7 +486,7 @@ def generate(
     firsts = range((done // world_count) * world_count, episodes, world_count)
     if workers is None:
         workers = (os.cpu_count() or 1) if device == "cpu" else 1
-    workers = min(_check_count("workers", workers), max(len(firsts), 1))
+    workers = min(workers, max(len(firsts), 1))
 
     def simulate(first: int):
         batch = list(range(first, min(first + world_count, episodes)))

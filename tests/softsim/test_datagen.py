@@ -253,6 +253,7 @@ def test_any_number_of_workers_writes_the_same_store(tmp_path, robot):
     _stores_equal(*(DatasetStore.open(tmp_path / f"{n}.zarr", mode="r") for n in ("one", "three")))
     with pytest.raises(ValueError, match="workers"):
         generate(robot, out=tmp_path / "z.zarr", workers=0, **kw)
+    assert not (tmp_path / "z.zarr").exists()  # refused before anything was written
 
 
 def test_a_failing_worker_stops_the_run_with_the_earlier_batches_stored(tmp_path):
