@@ -146,6 +146,55 @@ class Behaviour:
 
 
 @wp.struct
+class BehaviourArrays:
+    """The behavioural state of every world (``softsim.cockroach.model.BEHAVIOUR_FIELDS``), one array a field."""
+
+    gain: wp.array(dtype=float)
+    walking: wp.array(dtype=wp.int32)
+    heading_noise: wp.array(dtype=float)
+    train_steps_left: wp.array(dtype=wp.int32)
+    response_kind: wp.array(dtype=wp.int32)
+    response_sign: wp.array(dtype=float)
+    response_scale: wp.array(dtype=float)
+    response_amplitude: wp.array(dtype=float)
+    response_latency: wp.array(dtype=float)
+    response_elapsed: wp.array(dtype=float)
+    rng: wp.array(dtype=wp.uint32)
+
+
+@wp.func
+def load_behaviour(s: BehaviourArrays, w: int) -> Behaviour:
+    """World w's behavioural state (its commands zero until the next substep sets them)."""
+    b = Behaviour()
+    b.gain = s.gain[w]
+    b.walking = s.walking[w]
+    b.heading_noise = s.heading_noise[w]
+    b.train_steps_left = s.train_steps_left[w]
+    b.response_kind = s.response_kind[w]
+    b.response_sign = s.response_sign[w]
+    b.response_scale = s.response_scale[w]
+    b.response_amplitude = s.response_amplitude[w]
+    b.response_latency = s.response_latency[w]
+    b.response_elapsed = s.response_elapsed[w]
+    return b
+
+
+@wp.func
+def store_behaviour(s: BehaviourArrays, w: int, b: Behaviour):
+    """Write world w's behavioural state."""
+    s.gain[w] = b.gain
+    s.walking[w] = b.walking
+    s.heading_noise[w] = b.heading_noise
+    s.train_steps_left[w] = b.train_steps_left
+    s.response_kind[w] = b.response_kind
+    s.response_sign[w] = b.response_sign
+    s.response_scale[w] = b.response_scale
+    s.response_amplitude[w] = b.response_amplitude
+    s.response_latency[w] = b.response_latency
+    s.response_elapsed[w] = b.response_elapsed
+
+
+@wp.struct
 class Reference:
     """Commanded motion over one substep: the averaged template the legged body tracks."""
 
@@ -404,34 +453,17 @@ def rk4(y: vec7d, foot: wp.vec2d, t0: wp.float64, h: wp.float64, body: Body, ref
 
 
 @wp.func
-def reset_animal(
-    p: CockroachParams,
-    w: int,
-    gain_out: wp.array(dtype=float),
-    walking_out: wp.array(dtype=wp.int32),
-    heading_noise_out: wp.array(dtype=float),
-    train_steps_left_out: wp.array(dtype=wp.int32),
-    response_kind_out: wp.array(dtype=wp.int32),
-    response_sign_out: wp.array(dtype=float),
-    response_scale_out: wp.array(dtype=float),
-    response_amplitude_out: wp.array(dtype=float),
-    response_latency_out: wp.array(dtype=float),
-    response_elapsed_out: wp.array(dtype=float),
-    rng_out: wp.array(dtype=wp.uint32),
-):
+def reset_animal(p: CockroachParams, w: int, out: BehaviourArrays):
     """World w's animal at rest (either template): full gain, walking, no train or response under way."""
     rng = wp.rand_init(p.rng_seed[w % p.rng_seed.shape[0]])
-    gain_out[w] = 1.0
-    walking_out[w] = 1
-    heading_noise_out[w] = p.response.heading_noise_std * wp.randn(rng)  # stationary OU start
-    train_steps_left_out[w] = 0
-    response_kind_out[w] = RESPONSE_NONE
-    response_sign_out[w] = 0.0
-    response_scale_out[w] = 0.0
-    response_amplitude_out[w] = 0.0
-    response_latency_out[w] = 0.0
-    response_elapsed_out[w] = 0.0
-    rng_out[w] = rng
+    b = Behaviour()
+    b.gain = 1.0
+    b.walking = 1
+    b.heading_noise = p.response.heading_noise_std * wp.randn(rng)  # stationary OU start
+    b.train_steps_left = 0
+    b.response_kind = RESPONSE_NONE
+    store_behaviour(out, w, b)
+    out.rng[w] = rng
 
 
 @wp.kernel
@@ -450,17 +482,7 @@ def reset_legged_kernel(
     step_count_out: wp.array(dtype=wp.int32),
     speed_reference_out: wp.array(dtype=wp.float64),
     heading_reference_out: wp.array(dtype=wp.float64),
-    gain_out: wp.array(dtype=float),
-    walking_out: wp.array(dtype=wp.int32),
-    heading_noise_out: wp.array(dtype=float),
-    train_steps_left_out: wp.array(dtype=wp.int32),
-    response_kind_out: wp.array(dtype=wp.int32),
-    response_sign_out: wp.array(dtype=float),
-    response_scale_out: wp.array(dtype=float),
-    response_amplitude_out: wp.array(dtype=float),
-    response_latency_out: wp.array(dtype=float),
-    response_elapsed_out: wp.array(dtype=float),
-    rng_out: wp.array(dtype=wp.uint32),
+    behaviour_out: BehaviourArrays,
 ):
     """Initial state: at the origin, heading 0, the initial stance foot touching down, a rested animal."""
     w = wp.tid()
@@ -480,21 +502,7 @@ def reset_legged_kernel(
     step_count_out[w] = 0
     speed_reference_out[w] = speed
     heading_reference_out[w] = zero
-    reset_animal(
-        p,
-        w,
-        gain_out,
-        walking_out,
-        heading_noise_out,
-        train_steps_left_out,
-        response_kind_out,
-        response_sign_out,
-        response_scale_out,
-        response_amplitude_out,
-        response_latency_out,
-        response_elapsed_out,
-        rng_out,
-    )
+    reset_animal(p, w, behaviour_out)
 
 
 @wp.kernel
@@ -505,38 +513,14 @@ def reset_averaged_kernel(
     body_position_out: wp.array(dtype=wp.vec2),
     body_heading_out: wp.array(dtype=float),
     body_speed_out: wp.array(dtype=float),
-    gain_out: wp.array(dtype=float),
-    walking_out: wp.array(dtype=wp.int32),
-    heading_noise_out: wp.array(dtype=float),
-    train_steps_left_out: wp.array(dtype=wp.int32),
-    response_kind_out: wp.array(dtype=wp.int32),
-    response_sign_out: wp.array(dtype=float),
-    response_scale_out: wp.array(dtype=float),
-    response_amplitude_out: wp.array(dtype=float),
-    response_latency_out: wp.array(dtype=float),
-    response_elapsed_out: wp.array(dtype=float),
-    rng_out: wp.array(dtype=wp.uint32),
+    behaviour_out: BehaviourArrays,
 ):
     """Initial state of the averaged template: at the origin, heading 0, a rested animal."""
     w = wp.tid()
     body_position_out[w] = wp.vec2(0.0, 0.0)
     body_heading_out[w] = 0.0
     body_speed_out[w] = float(p.initial_speed)
-    reset_animal(
-        p,
-        w,
-        gain_out,
-        walking_out,
-        heading_noise_out,
-        train_steps_left_out,
-        response_kind_out,
-        response_sign_out,
-        response_scale_out,
-        response_amplitude_out,
-        response_latency_out,
-        response_elapsed_out,
-        rng_out,
-    )
+    reset_animal(p, w, behaviour_out)
 
 
 @wp.kernel
@@ -550,52 +534,22 @@ def step_averaged_kernel(
     body_position_in: wp.array(dtype=wp.vec2),
     body_heading_in: wp.array(dtype=float),
     body_speed_in: wp.array(dtype=float),
-    gain_in: wp.array(dtype=float),
-    walking_in: wp.array(dtype=wp.int32),
-    heading_noise_in: wp.array(dtype=float),
-    train_steps_left_in: wp.array(dtype=wp.int32),
-    response_kind_in: wp.array(dtype=wp.int32),
-    response_sign_in: wp.array(dtype=float),
-    response_scale_in: wp.array(dtype=float),
-    response_amplitude_in: wp.array(dtype=float),
-    response_latency_in: wp.array(dtype=float),
-    response_elapsed_in: wp.array(dtype=float),
-    rng_in: wp.array(dtype=wp.uint32),
+    behaviour_in: BehaviourArrays,
     stimulus_in: wp.array(dtype=wp.int32),
     amplitude_in: wp.array(dtype=float),
     # Out:
     body_position_out: wp.array(dtype=wp.vec2),
     body_heading_out: wp.array(dtype=float),
     body_speed_out: wp.array(dtype=float),
-    gain_out: wp.array(dtype=float),
-    walking_out: wp.array(dtype=wp.int32),
-    heading_noise_out: wp.array(dtype=float),
-    train_steps_left_out: wp.array(dtype=wp.int32),
-    response_kind_out: wp.array(dtype=wp.int32),
-    response_sign_out: wp.array(dtype=float),
-    response_scale_out: wp.array(dtype=float),
-    response_amplitude_out: wp.array(dtype=float),
-    response_latency_out: wp.array(dtype=float),
-    response_elapsed_out: wp.array(dtype=float),
-    rng_out: wp.array(dtype=wp.uint32),
+    behaviour_out: BehaviourArrays,
 ):
     """Averaged template (models.md 3.2): v' = (v_cmd - v) / tau_v (exact), theta' = omega_cmd,
     (x, y)' = v (cos theta, sin theta) with the midpoint speed and heading."""
     w = wp.tid()
     a = load_animal(p, w)
     c = p.response
-    b = Behaviour()
-    b.gain = gain_in[w]
-    b.walking = walking_in[w]
-    b.heading_noise = heading_noise_in[w]
-    b.train_steps_left = train_steps_left_in[w]
-    b.response_kind = response_kind_in[w]
-    b.response_sign = response_sign_in[w]
-    b.response_scale = response_scale_in[w]
-    b.response_amplitude = response_amplitude_in[w]
-    b.response_latency = response_latency_in[w]
-    b.response_elapsed = response_elapsed_in[w]
-    rng = rng_in[w]
+    b = load_behaviour(behaviour_in, w)
+    rng = behaviour_in.rng[w]
     stimulus = stimulus_in[w]
     amplitude = amplitude_in[w]
     pos = body_position_in[w]
@@ -619,17 +573,8 @@ def step_averaged_kernel(
     body_position_out[w] = pos
     body_heading_out[w] = theta
     body_speed_out[w] = v
-    gain_out[w] = b.gain
-    walking_out[w] = b.walking
-    heading_noise_out[w] = b.heading_noise
-    train_steps_left_out[w] = b.train_steps_left
-    response_kind_out[w] = b.response_kind
-    response_sign_out[w] = b.response_sign
-    response_scale_out[w] = b.response_scale
-    response_amplitude_out[w] = b.response_amplitude
-    response_latency_out[w] = b.response_latency
-    response_elapsed_out[w] = b.response_elapsed
-    rng_out[w] = rng
+    store_behaviour(behaviour_out, w, b)
+    behaviour_out.rng[w] = rng
 
 
 @wp.kernel
@@ -651,17 +596,7 @@ def step_legged_kernel(
     step_count_in: wp.array(dtype=wp.int32),
     speed_reference_in: wp.array(dtype=wp.float64),
     heading_reference_in: wp.array(dtype=wp.float64),
-    gain_in: wp.array(dtype=float),
-    walking_in: wp.array(dtype=wp.int32),
-    heading_noise_in: wp.array(dtype=float),
-    train_steps_left_in: wp.array(dtype=wp.int32),
-    response_kind_in: wp.array(dtype=wp.int32),
-    response_sign_in: wp.array(dtype=float),
-    response_scale_in: wp.array(dtype=float),
-    response_amplitude_in: wp.array(dtype=float),
-    response_latency_in: wp.array(dtype=float),
-    response_elapsed_in: wp.array(dtype=float),
-    rng_in: wp.array(dtype=wp.uint32),
+    behaviour_in: BehaviourArrays,
     stimulus_in: wp.array(dtype=wp.int32),
     amplitude_in: wp.array(dtype=float),
     # Out:
@@ -676,17 +611,7 @@ def step_legged_kernel(
     step_count_out: wp.array(dtype=wp.int32),
     speed_reference_out: wp.array(dtype=wp.float64),
     heading_reference_out: wp.array(dtype=wp.float64),
-    gain_out: wp.array(dtype=float),
-    walking_out: wp.array(dtype=wp.int32),
-    heading_noise_out: wp.array(dtype=float),
-    train_steps_left_out: wp.array(dtype=wp.int32),
-    response_kind_out: wp.array(dtype=wp.int32),
-    response_sign_out: wp.array(dtype=float),
-    response_scale_out: wp.array(dtype=float),
-    response_amplitude_out: wp.array(dtype=float),
-    response_latency_out: wp.array(dtype=float),
-    response_elapsed_out: wp.array(dtype=float),
-    rng_out: wp.array(dtype=wp.uint32),
+    behaviour_out: BehaviourArrays,
 ):
     """Legged template: LLS stance dynamics by RK4 with liftoff located inside the step (models.md 3.2,
     3.5). At a liftoff found between t and t + dt (sign change of eta - eta_0 of a loaded leg, or an
@@ -697,18 +622,8 @@ def step_legged_kernel(
     a = load_animal(p, w)
     body = load_body(p, w)
     c = p.response
-    b = Behaviour()
-    b.gain = gain_in[w]
-    b.walking = walking_in[w]
-    b.heading_noise = heading_noise_in[w]
-    b.train_steps_left = train_steps_left_in[w]
-    b.response_kind = response_kind_in[w]
-    b.response_sign = response_sign_in[w]
-    b.response_scale = response_scale_in[w]
-    b.response_amplitude = response_amplitude_in[w]
-    b.response_latency = response_latency_in[w]
-    b.response_elapsed = response_elapsed_in[w]
-    rng = rng_in[w]
+    b = load_behaviour(behaviour_in, w)
+    rng = behaviour_in.rng[w]
     stimulus = stimulus_in[w]
     amplitude = amplitude_in[w]
     pos = body_position_in[w]
@@ -777,14 +692,5 @@ def step_legged_kernel(
     step_count_out[w] = steps
     speed_reference_out[w] = v_ref
     heading_reference_out[w] = psi_ref
-    gain_out[w] = b.gain
-    walking_out[w] = b.walking
-    heading_noise_out[w] = b.heading_noise
-    train_steps_left_out[w] = b.train_steps_left
-    response_kind_out[w] = b.response_kind
-    response_sign_out[w] = b.response_sign
-    response_scale_out[w] = b.response_scale
-    response_amplitude_out[w] = b.response_amplitude
-    response_latency_out[w] = b.response_latency
-    response_elapsed_out[w] = b.response_elapsed
-    rng_out[w] = rng
+    store_behaviour(behaviour_out, w, b)
+    behaviour_out.rng[w] = rng

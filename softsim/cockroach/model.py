@@ -153,9 +153,15 @@ class State:
         """Names of the arrays this state holds, in kernel order."""
         return LEGGED_FIELDS if self.foot_position is not None else AVERAGED_FIELDS
 
-    def arrays(self) -> list:
-        """The arrays in kernel order."""
-        return [getattr(self, name) for name in self.field_names()]
+    def kernel_args(self) -> list:
+        """Kernel arguments, in kernel order: the template's arrays, then the behavioural ones gathered in
+        one ``kernels.BehaviourArrays``."""
+        from softsim.cockroach import kernels
+
+        behaviour = kernels.BehaviourArrays()
+        for name in BEHAVIOUR_FIELDS:
+            setattr(behaviour, name, getattr(self, name))
+        return [getattr(self, name) for name in self.field_names() if name not in BEHAVIOUR_FIELDS] + [behaviour]
 
     def assign(self, other: State) -> None:
         """Copy ``other`` into this state's arrays."""
@@ -388,7 +394,7 @@ class Model:
 
         wp = warp()
         kernel = kernels.reset_legged_kernel if self.template == "legged" else kernels.reset_averaged_kernel
-        wp.launch(kernel, dim=self.world_count, inputs=[self.params], outputs=state.arrays(), device=self.device)
+        wp.launch(kernel, dim=self.world_count, inputs=[self.params], outputs=state.kernel_args(), device=self.device)
 
     def control(self) -> Control:
         """No stimulation in every world."""

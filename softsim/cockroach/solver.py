@@ -49,48 +49,26 @@ class Solver:
             raise ValueError(f"substeps = {substeps!r} must be an integer >= 1")
         if state_out is state_in:
             raise ValueError("state_out must be a different State from state_in (swap buffers instead)")
-        if model.template == "legged":
-            eval_legged_steps(model, state_in, state_out, control, dt, int(substeps))
-        else:
-            eval_averaged_steps(model, state_in, state_out, control, dt, int(substeps))
+        eval_steps(model, state_in, state_out, control, dt, int(substeps))
 
 
-def eval_legged_steps(model: Model, state_in: State, state_out: State, control: Control, dt: float, substeps: int):
-    """Launch :func:`~softsim.cockroach.kernels.step_legged_kernel`: ``substeps`` LLS steps per world."""
+def eval_steps(model: Model, state_in: State, state_out: State, control: Control, dt: float, substeps: int):
+    """Launch the template's step kernel (:func:`~softsim.cockroach.kernels.step_legged_kernel` in float64,
+    :func:`~softsim.cockroach.kernels.step_averaged_kernel` in float32): ``substeps`` steps per world."""
     wp = warp()
+    legged = model.template == "legged"
     wp.launch(
-        kernels.step_legged_kernel,
+        kernels.step_legged_kernel if legged else kernels.step_averaged_kernel,
         dim=model.world_count,
         inputs=[
             model.params,
-            wp.float64(dt),
+            wp.float64(dt) if legged else float(dt),
             substeps,
             model.train_steps(dt),
-            *state_in.arrays(),
+            *state_in.kernel_args(),
             control.stimulus,
             control.amplitude,
         ],
-        outputs=state_out.arrays(),
-        device=model.device,
-    )
-
-
-def eval_averaged_steps(model: Model, state_in: State, state_out: State, control: Control, dt: float, substeps: int):
-    """Launch :func:`~softsim.cockroach.kernels.step_averaged_kernel`: ``substeps`` averaged steps per
-    world."""
-    wp = warp()
-    wp.launch(
-        kernels.step_averaged_kernel,
-        dim=model.world_count,
-        inputs=[
-            model.params,
-            float(dt),
-            substeps,
-            model.train_steps(dt),
-            *state_in.arrays(),
-            control.stimulus,
-            control.amplitude,
-        ],
-        outputs=state_out.arrays(),
+        outputs=state_out.kernel_args(),
         device=model.device,
     )
