@@ -28,3 +28,34 @@ def time_launches(launch: Callable[[int], None], device: str, seconds: float, *,
             wall = time.perf_counter() - start
             if wall >= seconds:
                 return launches, wall
+
+
+def time_solver(
+    model, solver, control_at: Callable[[int], object], dt: float, substeps: int, device: str, seconds: float
+):
+    """Time ``solver.step`` launches of ``substeps`` steps of ``dt``, ping-ponging two fresh states.
+
+    ``control_at(k)`` is the control of launch k (warm-up launches included). Returns (the last state,
+    timed solver steps, wall seconds).
+    """
+    states = [model.state(), model.state()]
+
+    def launch(k):
+        solver.step(model, states[k % 2], states[(k + 1) % 2], control_at(k), dt, substeps)
+
+    warmup = 2
+    launches, wall = time_launches(launch, device, seconds, warmup=warmup)
+    return states[(launches + warmup) % 2], launches * substeps, wall
+
+
+def throughput_row(device: str, world_count: int, dt: float, steps: int, wall: float) -> dict:
+    """The common fields of a throughput figure: world-steps and simulated world-seconds per wall second."""
+    return {
+        "device": device,
+        "world_count": world_count,
+        "dt": dt,
+        "solver_steps": steps,
+        "wall_s": wall,
+        "world_steps_per_s": steps * world_count / wall,
+        "world_seconds_per_s": steps * dt * world_count / wall,
+    }

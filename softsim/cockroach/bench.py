@@ -9,7 +9,7 @@ from softsim.cockroach.model import Model
 from softsim.cockroach.plant import DEFAULT_CONTROL_DT
 from softsim.cockroach.solver import Solver
 from softsim.device import resolve_device
-from softsim.timing import time_launches
+from softsim.timing import throughput_row, time_solver
 
 
 def throughput(
@@ -47,26 +47,11 @@ def throughput(
     solver = Solver(model)
     dt = config.dt
     substeps = round(control_dt / dt)
-    states = [model.state(), model.state()]
     controls = [model.control(), model.control()]
     controls[0].set(int(Stimulus.FORWARD), 100.0)
-
-    def launch(k):
-        solver.step(model, states[k % 2], states[(k + 1) % 2], controls[0 if k < 2 else k % 2], dt, substeps)
-
-    launches, wall = time_launches(launch, device, seconds)
-    s0 = states[(launches + 2) % 2]
-    steps = launches * substeps
+    s0, steps, wall = time_solver(
+        model, solver, lambda k: controls[0 if k < 2 else k % 2], dt, substeps, device, seconds
+    )
     if not np.isfinite(s0.body_position.numpy()).all():
         raise RuntimeError("the benchmark rollout produced non-finite positions")
-    return {
-        "robot": "cockroach",
-        "template": template,
-        "device": device,
-        "world_count": world_count,
-        "dt": dt,
-        "solver_steps": steps,
-        "wall_s": wall,
-        "world_steps_per_s": steps * world_count / wall,
-        "world_seconds_per_s": steps * dt * world_count / wall,
-    }
+    return {"robot": "cockroach", "template": template, **throughput_row(device, world_count, dt, steps, wall)}

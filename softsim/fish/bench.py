@@ -10,7 +10,7 @@ from softsim.fish.model import Model
 from softsim.fish.observe import ACT_SPEC
 from softsim.fish.plant import DEFAULT_CONTROL_DT
 from softsim.fish.solver import DEFAULT_DT, Solver
-from softsim.timing import time_launches
+from softsim.timing import throughput_row, time_solver
 
 
 def throughput(
@@ -49,23 +49,7 @@ def throughput(
     gait = rng.uniform(ACT_SPEC.low_array, ACT_SPEC.high_array, size=(world_count, ACT_SPEC.dim))
     control = model.control()
     control.set(gait[:, 0], gait[:, 1], gait[:, 2])
-    states = [model.state(), model.state()]
-
-    def launch(k):
-        solver.step(model, states[k % 2], states[(k + 1) % 2], control, dt, substeps)
-
-    launches, wall = time_launches(launch, device, seconds)
-    s0 = states[(launches + 2) % 2]
-    steps = launches * substeps
+    s0, steps, wall = time_solver(model, solver, lambda k: control, dt, substeps, device, seconds)
     if not np.isfinite(s0.joint_q.numpy()).all():
         raise RuntimeError("the benchmark rollout produced non-finite coordinates")
-    return {
-        "robot": "fish",
-        "device": device,
-        "world_count": world_count,
-        "dt": dt,
-        "solver_steps": steps,
-        "wall_s": wall,
-        "world_steps_per_s": steps * world_count / wall,
-        "world_seconds_per_s": steps * dt * world_count / wall,
-    }
+    return {"robot": "fish", **throughput_row(device, world_count, dt, steps, wall)}
