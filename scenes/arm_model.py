@@ -474,20 +474,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    cached = checkpoint_path(
-        args.cache_dir,
-        ArmModelRecipe(
-            episodes=args.episodes,
-            seconds=args.seconds,
-            epochs=args.epochs,
-            horizons=args.horizons,
-            hidden=args.hidden,
-            seed=args.seed,
-        ),
-    ).exists()
-    path = build_arm_model(
-        args.cache_dir,
-        device=args.device,
+    recipe = dict(
         episodes=args.episodes,
         seconds=args.seconds,
         epochs=args.epochs,
@@ -495,6 +482,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         hidden=args.hidden,
         seed=args.seed,
     )
+    cached = checkpoint_path(args.cache_dir, ArmModelRecipe(**recipe)).exists()
+    path = build_arm_model(args.cache_dir, device=args.device, **recipe)
     report = path.with_suffix(".json")
     if cached and report.exists():  # a fresh build has printed its report already
         print("cached: " + format_report(json.loads(report.read_text())))

@@ -27,6 +27,8 @@ from softsim.arm import datagen as arm_datagen
 from softsim.arm.config import CameraConfig
 from softsim.datagen import generate
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 SEED = 0
 SECONDS = 5.0
 HORIZONS = (1, 5, 20)
@@ -40,14 +42,6 @@ REAL_ARM = dataclasses.replace(
     tendon_slack=(2.0e-3,) * 4,
 )
 REAL_CAMERA = CameraConfig(noise_std=1.0e-3)
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def test_fine_tuning_on_real_episodes_beats_the_sim_only_model(tmp_path):

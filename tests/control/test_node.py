@@ -11,19 +11,11 @@ import softsim
 from control.dynamics import DynamicsModel
 from control.node import NeuralODE
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 # Damped oscillator x'' = -4 x - 0.4 x' + u: eigenvalues -0.2 +- 1.99i, |A|_2 ~ 4.
 A = np.array([[0.0, 1.0], [-4.0, -0.4]])
 B = np.array([[0.0], [1.0]])
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    # On a shared 2-core machine a busy neighbour made 2-thread torch 6-40x slower than 1 thread for
-    # models this size (see docs/learning.md, Threads); one thread keeps the test time predictable.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 class LinearODE(NeuralODE):

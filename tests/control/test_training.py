@@ -16,6 +16,8 @@ from softsim.datagen import RobotEntry, StateMap, generate, register_robot
 from softsim.datasets import DatasetStore
 from softsim.spec import Spec
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 DT = 0.05  # control period of the toy [s]
 OBS = Spec(
     names=("x", "y", "vx", "vy"),
@@ -71,16 +73,6 @@ REAL = dataclasses.replace(
     parameter_ranges={"mass": (1.3, 1.4), "damping": (0.1, 0.15), "stiffness": (3.5, 4.0)},
     make_plant=lambda n, params, seed, device: SpringMass(n, params, seed, device, cubic=3.0),
 )
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    # Small MLPs gain little from a second thread, and on a shared 2-core machine a busy neighbour made
-    # 2-thread training steps 6-40x slower than 1-thread ones (measured: 0.24-1.4 s vs 0.038 s per step).
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def _as_real(path):

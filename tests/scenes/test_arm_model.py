@@ -21,15 +21,9 @@ from scenes.arm_model import ArmModelRecipe, build_arm_model, checkpoint_path, d
 from softsim.arm import datagen as arm_datagen
 from softsim.datasets import DatasetStore
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 TINY = dict(episodes=4, seconds=1.5, epochs=1, horizons=(1, 5), hidden=(16, 16), seed=3)
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def build(cache, **changes):
@@ -37,14 +31,10 @@ def build(cache, **changes):
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
+def built(tmp_path_factory, one_torch_thread):
     """One tiny build shared by the read-only tests: (cache dir, checkpoint path)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
     cache = tmp_path_factory.mktemp("arm_model")
-    path = build(cache)
-    torch.set_num_threads(before)
-    return cache, path
+    return cache, build(cache)
 
 
 def forbid(monkeypatch, *targets):
