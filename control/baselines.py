@@ -65,16 +65,23 @@ class LinearModel:
         """One period: ``(..., n), (..., m) -> (..., n)``."""
         return x @ self._At.to(x) + u @ self._Bt.to(x)
 
-    def rollout(self, x0: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
-        """``(K, n), (K, H, m) -> (K, H, n)``; ``X[:, k]`` is the state after ``U[:, k]``."""
+    def rollout(self, x0: torch.Tensor, U: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
+        """``(K, n), (K, H, m) -> (K, H, n)``; ``X[:, k]`` is the state after ``U[:, k]``.
+
+        An optional ``offset`` ``(K, n)`` is added after every step: ``x_(k+1) = A x_k + B u_k + d``.
+        """
         K, H, m = U.shape
         if x0.shape != (K, self.state_dim) or m != self.action_dim:
             raise ValueError(
                 f"rollout expects x0 ({K}, {self.state_dim}) and U ({K}, H, {self.action_dim}), "
                 f"got {tuple(x0.shape)} and {tuple(U.shape)}"
             )
+        if offset is not None and offset.shape != (K, self.state_dim):
+            raise ValueError(f"offset must have shape ({K}, {self.state_dim}), got {tuple(offset.shape)}")
         At, Bt = self._At.to(U), self._Bt.to(U)
         BU = U @ Bt  # (K, H, n): the input's contribution of every step in one matmul
+        if offset is not None:
+            BU = BU + offset.to(BU)[:, None]
         X = torch.empty((K, H, self.state_dim), dtype=U.dtype, device=U.device)
         x = x0
         for k in range(H):

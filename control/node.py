@@ -168,8 +168,14 @@ class NeuralODE(nn.Module):
         grid = torch.tensor([0.0, self.dt], dtype=x.dtype, device=x.device)
         return odeint(field, x, grid, method=self.solver, rtol=self.rtol, atol=self.atol)[-1]
 
-    def rollout(self, x0, U) -> torch.Tensor:
+    def rollout(self, x0, U, offset=None) -> torch.Tensor:
         """Predict ``X (K, H, n)`` from ``x0 (K, n)`` under ``U (K, H, m)``; ``X[:, k]`` follows ``U[:, k]``.
+
+        Args:
+            x0: ``(K, n)`` initial states.
+            U: ``(K, H, m)`` inputs, each held over one control period.
+            offset: optional ``(K, n)`` constant added to every predicted step,
+                ``x_(k+1) = step(x_k, u_k) + d`` (the offset-free MPC augmentation of a model's bias).
 
         Raises:
             ValueError: on shapes other than these.
@@ -181,13 +187,21 @@ class NeuralODE(nn.Module):
         U = self._as_input(U, "U", (U.shape[1], self.action_dim))
         if U.shape[0] != x.shape[0]:
             raise ValueError(f"x0 and U must have the same batch size K, got {x.shape[0]} and {U.shape[0]}")
+        if offset is not None:
+            offset = self._as_input(offset, "offset", (self.state_dim,))
+            if offset.shape[0] != x.shape[0]:
+                raise ValueError(
+                    f"x0 and offset must have the same batch size K, got {x.shape[0]} and {offset.shape[0]}"
+                )
         if U.shape[1] == 0:
             return x.new_zeros((x.shape[0], 0, self.state_dim))
         if self._foldable() and not torch.is_grad_enabled():
-            return self._rollout_folded(x, U)
+            return self._rollout_folded(x, U, offset)
         states = []
         for k in range(U.shape[1]):
             x = self._step(x, U[:, k])
+            if offset is not None:
+                x = x + offset
             states.append(x)
         return torch.stack(states, dim=1)
 
@@ -195,7 +209,7 @@ class NeuralODE(nn.Module):
         """The built-in RK4 on this class's own MLP vector field (a subclass may define another field)."""
         return self.solver == "rk4" and bool(self.hidden) and type(self).vector_field is NeuralODE.vector_field
 
-    def _rollout_folded(self, x: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
+    def _rollout_folded(self, x: torch.Tensor, U: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
         """RK4 rollout without autograd, the normalisation folded into the first and last layers.
 
         The same function as :meth:`_step` repeated (equal up to float rounding), in fewer operations:
@@ -234,6 +248,8 @@ class NeuralODE(nn.Module):
                 k4 = field(torch.add(x, k3, alpha=h), c)
                 k1.add_(k2, alpha=2.0).add_(k3, alpha=2.0).add_(k4)
                 x = torch.add(x, k1, alpha=h / 6.0)
+            if offset is not None:
+                x.add_(offset)
             X[:, k] = x
         return X
 

@@ -403,13 +403,14 @@ class SharedRollout:
     """One model call for the candidates of many controllers (a :class:`control.dynamics.DynamicsModel` each).
 
     :meth:`view` gives each controller its own model. Per period, :meth:`run` takes every controller's
-    state and drawn inputs, rolls them all out in one batched pass (``model.rollout``, or H calls of
-    ``model.step`` with offsets), and stores each slice in its view; the controller's own ``rollout`` call
+    state and drawn inputs, rolls them all out in one batched pass (``model.rollout``, with each view's
+    offset when given), and stores each slice in its view; the controller's own ``rollout`` call
     then returns that slice. A call with other inputs than the stored ones (never, in the scene) is rolled
     out on its own and counted in :attr:`misses`.
 
     Args:
-        model: the batched model (e.g. :class:`control.node.NeuralODE`), with ``step(x, u)`` and ``rollout``.
+        model: the batched model (e.g. :class:`control.node.NeuralODE`), whose ``rollout(x0, U, offset=d)``
+            takes an optional per-candidate offset added after every step.
         action_map: optional ``(m_model, m)`` matrix ``D``: the views take inputs ``v`` (m,) and the model
             gets ``u = D v + action_offset`` (the scene's bending command, see :func:`tendon_directions`).
         action_offset: ``(m_model,)`` constant part of the model's inputs (with ``action_map``).
@@ -452,10 +453,7 @@ class SharedRollout:
             X = self.model.rollout(x, U)
         else:
             d = torch.cat([o.to(x).expand(k, -1) for o, k in zip(offsets, counts, strict=True)])
-            X = torch.empty((*U.shape[:2], x.shape[1]), dtype=x.dtype, device=x.device)
-            for k in range(U.shape[1]):
-                x = self.model.step(x, U[:, k]) + d
-                X[:, k] = x
+            X = self.model.rollout(x, U, offset=d)
         for view, x0, Ui, part in zip(views, states, inputs, torch.split(X, counts), strict=True):
             view.prepared = (x0, Ui, part)
         return time.perf_counter() - start

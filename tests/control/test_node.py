@@ -126,6 +126,27 @@ def test_inference_rollout_with_folded_normalisation_equals_the_differentiable_o
     assert not torch.equal(folded, torch.zeros_like(folded))
 
 
+def test_rollout_offset_is_added_after_every_step_on_both_paths():
+    """``rollout(x0, U, offset=d)`` is ``x_(k+1) = step(x_k, u_k) + d``, with and without autograd."""
+    torch.manual_seed(5)
+    model = NeuralODE(6, 3, dt=0.02, hidden=(32, 32))
+    x0, U, d = torch.randn(16, 6), torch.randn(16, 7, 3), 0.1 * torch.randn(16, 6)
+    x, expected = x0, []
+    for k in range(U.shape[1]):
+        x = model.step(x, U[:, k]) + d
+        expected.append(x)
+    expected = torch.stack(expected, dim=1).detach()
+    torch.testing.assert_close(model.rollout(x0, U, offset=d).detach(), expected, rtol=1e-6, atol=1e-6)
+    with torch.inference_mode():
+        folded = model.rollout(x0, U, offset=d)
+        plain = model.rollout(x0, U)
+    torch.testing.assert_close(folded, expected, rtol=1e-5, atol=1e-5)
+    # the offset accumulates over the horizon: the last step is off by about H d from the plain rollout
+    assert (folded[:, -1] - plain[:, -1]).abs().max() > 0.1 * U.shape[1] * d.abs().max() * 0.1
+    with pytest.raises(ValueError, match="offset"):
+        model.rollout(x0, U, offset=d[:3])
+
+
 def test_batched_rollout_k1024_h20_in_one_call():
     torch.manual_seed(2)
     model = NeuralODE(4, 2, dt=0.05)
