@@ -40,7 +40,8 @@ so the box covers the 80 mm square's corners (57 mm from the centre) with a marg
 COMMAND_RATE_LIMIT = 2.0
 """Largest command slew rate of the excitation [rad/s]: quasi-static tip speeds of 70-120 mm/s. Faster
 slewing drove the lightly damped arm into resonant whipping: one-step tip moves reached 39 mm (2 m/s) at
-3 rad/s, and at the stepper's 6 pi rad/s a simulated rod flipped over (docs/learning.md). [choice]"""
+3 rad/s; at the stepper's 6 pi rad/s the model's 1 s tip error was 20.5 mm against 5.7 mm at 2 rad/s
+(docs/learning.md). [choice]"""
 
 EXCITATION_HOLD = (0.2, 2.0)
 """Shortest and longest hold time [s] of steps and knots, and half periods of chirps (which sweep

@@ -23,7 +23,8 @@ N = 40, measured in benchmarks/rod_throughput.py).
   1. drift:    x += dt/2 v,  q <- q exp(dt/2 omega)
   2. strain:   dilatation e, shear/stretch strain sigma, dilatation rate, Voronoi curvature kappa
   3. tendons:  stepper update, tendon path length, tension (unilateral)
-  4. internal: n = S sigma + sum T e3;  tau = B (kappa - kappa0) - sum T e3 x rho  (rest-strain model T1)
+  4. internal: n = S sigma + sum T e3 + omega^T (rho I) omega / (2 e^2) t;
+               tau = B (kappa - kappa0) - sum T e3 x rho  (rest-strain model T1)
   5. kick:     v, omega from the balance laws, exponential damping, clamp, then the closing drift
 """
 
@@ -97,14 +98,13 @@ class RodScratch:
     node_position_mid: wp.array2d(dtype=wp.vec3d)  # (W, N + 1) positions after the opening half drift [m]
     orientation_mid: wp.array2d(dtype=wp.quatd)  # frames after the opening half drift (float64)
     dilatation: wp.array2d(dtype=float)  # e_j = l_j / l0_j
-    voronoi_dilatation: wp.array2d(dtype=float)  # eps_j = D_j / D0_j
     shear_strain: wp.array2d(dtype=wp.vec3)  # sigma_j, material frame
     dilatation_rate: wp.array2d(dtype=float)  # de_j/dt [1/s]
     curvature: wp.array2d(dtype=wp.vec3)  # kappa_j at Voronoi j [1/m], material frame
     internal_force: wp.array2d(dtype=wp.vec3)  # n_j [N], material frame
     node_force: wp.array2d(dtype=wp.vec3)  # Q_j^T n_j [N], lab frame
-    couple_bend: wp.array2d(dtype=wp.vec3)  # tau_j / eps_j^3 [N m]
-    couple_transport: wp.array2d(dtype=wp.vec3)  # kappa_j x tau_j D0_j / eps_j^3 [N m]
+    couple_bend: wp.array2d(dtype=wp.vec3)  # tau_j [N m]
+    couple_transport: wp.array2d(dtype=wp.vec3)  # kappa_j x tau_j D0_j [N m]
     path_stretch: wp.array(dtype=float)  # (W,) sum_j l0_j (1 + sigma_j . e3) [m]
     path_bend: wp.array(dtype=wp.vec3)  # (W,) sum_j D0_j kappa_j [rad]
 
@@ -231,12 +231,8 @@ def strain_at(
         # Curvature at Voronoi j: rotation vector of Q_{j-1} -> Q_j over D0_j [G18 eq. 2.11]; the ghost
         # element j - 1 = -1 is the clamp frame, its Voronoi domain is the first half element.
         qa = p.base_orientation[w % p.base_orientation.shape[0]]
-        eps = e
         if j > 0:
             qa = q[w, j - 1]
-            length_prev = float(wp.length(x[w, j] - x[w, j - 1]))
-            eps = (length_prev + float(length)) / (p.rest_length[j - 1] + l0)
-        s.voronoi_dilatation[w, j] = eps
         kappa = quat_rotation_vector64(wp.quat_inverse(qa) * q[w, j]) / p.rest_voronoi[j]
         s.curvature[w, j] = kappa
         # Tendon path sums (stage 3) as atomic adds: differentiable, unlike a loop-carried sum.
@@ -305,6 +301,7 @@ def tendons_at(
 def internal_at(
     p: RodParams,
     q: wp.array2d(dtype=wp.quatd),
+    omega: wp.array2d(dtype=wp.vec3),
     tension: wp.array2d(dtype=float),
     w: int,
     begin: int,
@@ -322,19 +319,32 @@ def internal_at(
         moment += tk * wp.cross(wp.vec3(0.0, 0.0, 1.0), p.tendon_offset[k])
     shear = p.shear_matrix[w % p.shear_matrix.shape[0]]
     bend = p.bend_matrix[w % p.bend_matrix.shape[0]]
+    inertia_density = p.inertia_density[w % p.inertia_density.shape[0]]
     for j in range(begin, end):
-        n = wp.cw_mul(shear, s.shear_strain[w, j]) + wp.vec3(0.0, 0.0, total)
+        stretch = s.shear_strain[w, j] + wp.vec3(0.0, 0.0, 1.0)  # e Q t, material frame
+        e = s.dilatation[w, j]
+        om = omega[w, j]
+        # Reaction of the stretch-dependent rotary inertia: the element's rotational kinetic energy is
+        # 1/2 omega^T J omega / e (angular momentum J omega / e), so the dilatation-rate couple below feeds
+        # it 1/2 omega^T J omega (de/dt) / e^2. Lagrange's equation for the nodes returns that power as
+        # the force -1/2 omega^T J omega / e^2 de/dx, i.e. an extra tension omega^T (rho I) omega / (2 e^2)
+        # along the tangent t = (sigma + e3) / e. Without it axial vibration pumps the rotations
+        # (docs/rod.md, item 6); along t it adds nothing to the shear-stretch couple.
+        spin = wp.dot(om, wp.cw_mul(inertia_density, om))
+        n = wp.cw_mul(shear, s.shear_strain[w, j]) + wp.vec3(0.0, 0.0, total) + stretch * (0.5 * spin / (e * e * e))
         s.internal_force[w, j] = n
         # Node force Q^T n and shear-stretch couple (sigma + e3) x n l0 are the exact gradients of the
         # elastic energy 1/2 sigma^T S sigma l0 (PyElastica divides the force by e, which makes the static
         # extension e = 1 / (1 - F/EA), 1 % off F L / EA at this strain; docs/rod.md).
         s.node_force[w, j] = wp.quat_rotate(wp.quat(q[w, j]), n)
         kappa = s.curvature[w, j]
+        # Couples without PyElastica's 1 / eps^3: the node forces carry no reciprocal term of that factor,
+        # so with it bending was not conservative, and axial vibration pumped energy into the rotations until
+        # the rod flipped over (docs/rod.md, item 6). These couples are the gradient of
+        # 1/2 (kappa - kappa0)^T B (kappa - kappa0) D0, the energy diagnostics.energy evaluates.
         tau = wp.cw_mul(bend, kappa - p.rest_curvature[j]) - moment
-        eps = s.voronoi_dilatation[w, j]
-        eps3 = eps * eps * eps
-        s.couple_bend[w, j] = tau / eps3
-        s.couple_transport[w, j] = wp.cross(kappa, tau) * (p.rest_voronoi[j] / eps3)
+        s.couple_bend[w, j] = tau
+        s.couple_transport[w, j] = wp.cross(kappa, tau) * p.rest_voronoi[j]
 
 
 @wp.func
@@ -383,7 +393,7 @@ def kick_at(
             vi = (v[w, i] + (dt / m) * force) * decay_v
             v_out[w, i] = vi
             x_out[w, i] = s.node_position_mid[w, i] + wp.vec3d(half_dt * vi)
-        # Element i: (J/e) omega' = Delta^h(tau/eps^3) + A^h(kappa x tau D0/eps^3) + (e Q t x n) l0
+        # Element i: (J/e) omega' = Delta^h(tau) + A^h(kappa x tau D0) + (e Q t x n) l0
         #            + (J omega / e) x omega + (J omega / e)(de/dt)/e + C_ext   [G18 eq. 2.14; PyElastica].
         if i < n:
             j = i
@@ -459,9 +469,9 @@ def tendons_kernel(
 
 
 @wp.kernel
-def internal_kernel(p: RodParams, tension: wp.array2d(dtype=float), s: RodScratch):
+def internal_kernel(p: RodParams, omega: wp.array2d(dtype=wp.vec3), tension: wp.array2d(dtype=float), s: RodScratch):
     w, j = wp.tid()
-    internal_at(p, s.orientation_mid, tension, w, j, j + 1, s)
+    internal_at(p, s.orientation_mid, omega, tension, w, j, j + 1, s)
 
 
 @wp.kernel
@@ -544,6 +554,6 @@ def fused_steps_kernel(
         drift_at(p, x, v, q, omega, half_dt, w, 0, n + 1, s)
         strain_at(p, s.node_position_mid, s.orientation_mid, v, w, 0, n, s)
         tendons_at(p, s, theta, rate, command, dt, w, theta, rate, tension)
-        internal_at(p, s.orientation_mid, tension, w, 0, n, s)
+        internal_at(p, s.orientation_mid, omega, tension, w, 0, n, s)
         kick_at(p, v, omega, tip_force, tip_couple, s, dt, decay_v, decay_omega, w, 0, n + 1, x, v, q, omega)
     cpu_restore_float_mode(csr)

@@ -145,6 +145,9 @@ class Model:
         second = config.second_moment
         phi = np.radians(config.tendon_angles)
         rho = config.tendon_offset * np.stack([np.cos(phi), np.sin(phi), np.zeros(4)], axis=1)
+        # cos/sin of 90, 180, 270 deg leave ~1e-18 m residues that break the +-d1 / +-d2 mirror symmetry
+        # at float32 rounding level (tests/softsim/test_arm_contracts.py, mirrored tips); drop them.
+        rho[np.abs(rho) < 1e-12 * config.tendon_offset] = 0.0
 
         def arr(values, dtype):
             return wp.array(np.asarray(values, dtype=np.float32), dtype=dtype, device=device)

@@ -50,7 +50,6 @@ class Solver:
         s.node_position_mid = z(wp.vec3d, (m.world_count, m.node_count))
         s.orientation_mid = z(wp.quatd)
         s.dilatation = z(float)
-        s.voronoi_dilatation = z(float)
         s.shear_strain = z(wp.vec3)
         s.dilatation_rate = z(float)
         s.curvature = z(wp.vec3)
@@ -149,7 +148,12 @@ class Solver:
             inputs=[m.params, s_in.capstan_angle, s_in.capstan_rate, c.capstan_angle_command, dt, s],
             outputs=[s_out.capstan_angle, s_out.capstan_rate, s_out.tendon_tension],
         )
-        wp.launch(kernels.internal_kernel, dim=(w, n), device=m.device, inputs=[m.params, s_out.tendon_tension, s])
+        wp.launch(
+            kernels.internal_kernel,
+            dim=(w, n),
+            device=m.device,
+            inputs=[m.params, s_in.element_angular_velocity, s_out.tendon_tension, s],
+        )
         wp.launch(
             kernels.kick_kernel,
             dim=(w, n + 1),

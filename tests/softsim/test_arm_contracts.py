@@ -104,26 +104,44 @@ def test_a_diverged_state_is_reported_not_carried_on():
         observe(model, state)
 
 
+def spin(state, *, world: int, rate: float) -> None:
+    """Give one world a rigid-body rotation about the clamp, ``rate`` [rad/s] about +y."""
+    omega = np.array([0.0, rate, 0.0])
+    x = state.node_position.numpy()
+    v = state.node_velocity.numpy()
+    v[world] = np.cross(omega, x[world] - x[world, 0])
+    state.node_velocity.assign(v)
+    w = state.element_angular_velocity.numpy()  # material frame: Q^T omega
+    q = state.element_orientation.numpy()[world]  # (N, 4) as x, y, z, w
+    for j, (qx, qy, qz, qw) in enumerate(q):
+        r = np.array(
+            [
+                [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
+                [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
+                [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
+            ]
+        )
+        w[world, j] = r.T @ omega
+    state.element_angular_velocity.assign(w)
+
+
 def test_an_implausibly_fast_tip_is_reported_with_its_world():
     # A jump with finite numbers (the rod flip of docs/learning.md) passes the finiteness check; the plant's
-    # speed bound catches it. Here a displaced tip stands in for the jump: world 1's nodes are moved 0.3 m
-    # (15 m/s over a 20 ms period) between two steps; world 0 and the default plant see nothing unusual.
+    # speed bound catches it. Here world 1 is set spinning as a rigid body about the clamp at 50 rad/s
+    # (a 15 m/s tip, a finite motion) between two steps; world 0 and the default plant see nothing unusual.
     plant = ArmPlant(CONFIG, world_count=2)
     plant.reset()
     pull = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
     for _ in range(10):
         plant.step(pull)  # a full tendon pull from rest stays far below 10 m/s
-    x = plant.state.node_position.numpy()
-    x[1] += (0.3, 0.0, 0.0)
-    plant.state.node_position.assign(x)
+    spin(plant.state, world=1, rate=50.0)
     with pytest.raises(FloatingPointError, match=r"arm world 1: the tip moved .* > max_tip_speed = 10 m/s"):
         plant.step(pull)
     unchecked = ArmPlant(CONFIG, world_count=1, max_tip_speed=None)
     unchecked.reset()
-    x = unchecked.state.node_position.numpy()
-    x[0] += (0.3, 0.0, 0.0)
-    unchecked.state.node_position.assign(x)
+    spin(unchecked.state, world=0, rate=50.0)
     unchecked.step(pull[:1])
+    assert np.isfinite(unchecked.state.node_position.numpy()).all()
     with pytest.raises(ValueError, match="max_tip_speed"):
         ArmPlant(CONFIG, max_tip_speed=0.0)
 

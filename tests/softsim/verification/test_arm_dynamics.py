@@ -77,6 +77,40 @@ def test_energy_is_conserved_over_100_periods_without_damping():
     assert drift < 1e-3, f"energy drift {drift:.2e} over 100 periods"
 
 
+def axial_bending_drift(config, dt_fraction, periods=10):
+    """Largest |E / E0 - 1| over ``periods`` first-mode periods of an undamped rod that bends (0.5 m/s at the
+    tip) and vibrates axially (2 m/s at the tip, about 8 % strain amplitude) at once."""
+    model, control, state = plucked(config, damping=0.0, amplitude=0.5)
+    x = state.node_position.numpy()
+    v = state.node_velocity.numpy()
+    axis = (x[0, -1] - x[0, 0]) / np.linalg.norm(x[0, -1] - x[0, 0])
+    s = np.linspace(0.0, 1.0, model.node_count)
+    v[0] += 2.0 * np.sin(0.5 * math.pi * s)[:, None] * axis[None, :]  # the first axial mode's shape
+    state.node_velocity.assign(v)
+    solver = Solver(model)
+    dt = dt_fraction * config.default_dt
+    e0 = energy(model, state)["total"][0]
+    drift = 0.0
+    for _ in range(periods):
+        state = relax(model, solver, state, control, dt, seconds=1.0 / config.first_bending_frequency, chunk=100000)
+        drift = max(drift, abs(energy(model, state)["total"][0] / e0 - 1.0))
+    return drift
+
+
+def test_energy_is_conserved_when_stretch_and_rotation_exchange_energy():
+    # Axial vibration changes the elements' rotary inertia J / e and their Voronoi lengths. With the
+    # reaction force of the stretch-dependent inertia and couples without PyElastica's 1 / eps^3 the
+    # continuous equations conserve energy, so the discrete drift falls with dt (first order: the
+    # velocity-dependent terms are evaluated explicitly). Measured: 1.6e-3 at the default dt, 7.7e-4 at
+    # half of it; PyElastica's terms gave 0.12 at both, and the rod flipped over under violent tendon
+    # snapping (docs/rod.md, item 6).
+    config = RodArmConfig(gravity=(0.0, 0.0, 0.0), tendon_pretension=0.0)
+    coarse = axial_bending_drift(config, 1.0)
+    fine = axial_bending_drift(config, 0.5)
+    assert coarse < 3e-3, f"energy drift {coarse:.2e} over 10 periods"
+    assert fine < 0.7 * coarse, f"drift {fine:.2e} at dt / 2 vs {coarse:.2e} at dt: not converging"
+
+
 def test_pluck_decays_at_the_damping_constant():
     # The exponential damper v <- v exp(-nu dt) gives x'' + nu x' + omega^2 x = 0 for every mode, so the
     # envelope decays as exp(-nu t / 2) = exp(-zeta_1 omega_1 t) (models.md 1.7.7).
