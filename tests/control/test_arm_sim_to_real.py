@@ -8,8 +8,9 @@ scenes.arm_model at a small size: short episodes, a 64 x 64 network, a few epoch
 
 Margin. The assertion asks the fine-tuned model for at least 15 % less open-loop tip-position error than
 the sim-only model at every report horizon (0.1, 0.2, 0.4 s) on 10 held-out real episodes. Over seeds 0-3
-of this very setup (seed = sim, training and real-data seed offset) the ratios were 0.61-0.70 at 0.1 s,
-0.70-0.76 at 0.2 s and 0.69-0.76 at 0.4 s (sim-only 8.3-11.6 mm, fine-tuned 5.9-7.9 mm). The gain has
+of this very setup (seed = sim, training and real-data seed offset; softsim 0.1.1) the ratios were
+0.62-0.69 at 0.1 s, 0.68-0.83 at 0.2 s and 0.69-0.83 at 0.4 s (sim-only 8.4-11.4 mm, fine-tuned
+5.8-7.8 mm); seed 0 is the closest to the margin (0.834 and 0.829 at 0.2 and 0.4 s). The gain has
 two robust causes that no seed removes: the sim-only model has never seen the 2 mm dead band nor camera
 noise in its inputs, and the fine-tuned one has.
 """
@@ -34,7 +35,7 @@ SECONDS = 5.0
 HORIZONS = (1, 5, 20)
 TIMES = (0.1, 0.2, 0.4)
 MARGIN = 0.85
-"""Largest accepted ratio fine-tuned / sim-only error (measured 0.61-0.76 over four seeds, see above)."""
+"""Largest accepted ratio fine-tuned / sim-only error (measured 0.62-0.83 over four seeds, see above)."""
 
 REAL_ARM = dataclasses.replace(
     arm_datagen.CONFIG,
