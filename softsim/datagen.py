@@ -378,7 +378,12 @@ def episode_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
 
-def _draw_episode(entry: RobotEntry, seed: int, index: int, step_count: int):
+def draw_episode(entry: RobotEntry, seed: int, index: int, step_count: int) -> tuple[dict[str, float], np.ndarray]:
+    """The parameter draws and inputs ``(step_count, act_dim)`` of episode ``index`` of a store of ``seed``.
+
+    :func:`generate` draws every episode with this function, so a store's episode can be replayed (or
+    studied with other plant settings) from its seed and index alone.
+    """
     rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
     params = {name: float(rng.uniform(lo, hi)) for name, (lo, hi) in sorted(entry.parameter_ranges.items())}
     if entry.make_excitation is not None:
@@ -490,7 +495,7 @@ def generate(
 
     def simulate(first: int):
         batch = list(range(first, min(first + world_count, episodes)))
-        draws = [_draw_episode(entry, seed, i, row_count) for i in batch]
+        draws = [draw_episode(entry, seed, i, row_count) for i in batch]
         params = {name: np.array([d[0][name] for d in draws]) for name in sorted(entry.parameter_ranges)}
         act = np.stack([d[1] for d in draws])  # (B, T, act_dim)
         plant = entry.make_plant(
