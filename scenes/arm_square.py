@@ -1216,8 +1216,6 @@ def run_arm_square(
         ValueError: on a bad argument (trials < 1, an unknown plant or controller, a negative seed), or a
             model that does not fit the arm.
     """
-    from control.node import NeuralODE
-
     say = log or (lambda _line: None)
     if isinstance(trials, bool) or not isinstance(trials, int | np.integer) or trials < 1:
         raise ValueError(f"trials = {trials!r} must be an integer >= 1")
@@ -1247,11 +1245,8 @@ def run_arm_square(
             **(MODEL_RECIPE if model_recipe is None else model_recipe),
         )
     model_path = Path(model)
-    NeuralODE.load(model_path, robot="arm", state_dim=STATE_DIM, action_dim=ACTION_DIM)  # refuses a misfit
     model_s = time.perf_counter() - started
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    result = simulate_lanes(
+    result = simulate_lanes(  # loads the model first, refusing a misfit checkpoint
         model_path,
         processes=int(processes),
         keep_frames=record,
@@ -1265,6 +1260,8 @@ def run_arm_square(
         seconds=seconds,
         device=device,
     )
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     if record:
         from softsim.viz import ArmRecorder
 

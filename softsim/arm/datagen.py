@@ -108,6 +108,7 @@ def make_entry(
     config: RodArmConfig = CONFIG,
     camera: CameraConfig | None = None,
     parameter_ranges: dict | None = None,
+    max_tip_speed: float | None = 10.0,
 ) -> RobotEntry:
     """A registry entry for the arm; :data:`ENTRY` is the default one.
 
@@ -121,6 +122,7 @@ def make_entry(
         camera: tip camera (noise, latency) seen by the stored observations; ``None`` is a perfect camera.
         parameter_ranges: domain randomisation (name -> (low, high)); ``None`` is
             :data:`PARAMETER_RANGES`, ``{}`` simulates ``config`` as it is.
+        max_tip_speed: the plants' plausibility bound [m/s] (:class:`ArmPlant`); ``None`` turns it off.
     """
     ranges = dict(PARAMETER_RANGES if parameter_ranges is None else parameter_ranges)
 
@@ -138,6 +140,7 @@ def make_entry(
             control_dt=CONTROL_DT,
             camera=camera,
             parameters=overrides,
+            max_tip_speed=max_tip_speed,
         )
 
     return RobotEntry(

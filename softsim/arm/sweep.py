@@ -23,8 +23,6 @@ import time
 import numpy as np
 
 from softsim.arm import datagen as arm_datagen
-from softsim.arm.kernels import TENDON_COUNT
-from softsim.arm.plant import ArmPlant
 from softsim.datagen import draw_episode
 from softsim.params import check_nonnegative, check_positive
 
@@ -49,7 +47,8 @@ def sweep_batch(entry, *, seed: int, indices, seconds: float, device: str | None
     """Simulate episodes ``indices`` of ``entry``'s excitation in one batch and return their extremes.
 
     Args:
-        entry: an arm :class:`softsim.datagen.RobotEntry` (e.g. from :func:`softsim.arm.datagen.make_entry`).
+        entry: an arm :class:`softsim.datagen.RobotEntry`, e.g. ``make_entry(max_tip_speed=None)``
+            (:func:`softsim.arm.datagen.make_entry`), so that a runaway rod is measured, not refused.
         seed: the store seed whose episodes are replayed.
         indices: episode indices.
         seconds: episode length [s], > 0.
@@ -61,17 +60,7 @@ def sweep_batch(entry, *, seed: int, indices, seconds: float, device: str | None
     draws = [draw_episode(entry, seed, i, steps + 1) for i in indices]
     params = {k: np.array([d[0][k] for d in draws]) for k in sorted(entry.parameter_ranges)}
     act = np.stack([d[1] for d in draws])
-    overrides = dict(params)
-    if "tendon_slack" in overrides:  # one draw per arm, shared by its four tendons (as make_entry does)
-        overrides["tendon_slack"] = np.repeat(overrides["tendon_slack"][:, None], TENDON_COUNT, axis=1)
-    plant = ArmPlant(
-        arm_datagen.CONFIG,
-        world_count=len(indices),
-        device=device,
-        control_dt=entry.control_dt,
-        parameters=overrides,
-        max_tip_speed=None,
-    )
+    plant = entry.make_plant(len(indices), params, seed, device)
     tip = plant.reset()[:, :3].copy()
     move = np.zeros((steps, len(indices)))
     omega = np.zeros(len(indices))
@@ -133,7 +122,7 @@ def main(argv=None) -> int:
     if args.slack_max is not None:
         ranges["tendon_slack"] = (0.0, check_nonnegative("--slack-max", args.slack_max, "m"))
     entry = dataclasses.replace(
-        arm_datagen.make_entry(parameter_ranges=ranges),
+        arm_datagen.make_entry(parameter_ranges=ranges, max_tip_speed=None),
         act_rate_limit=args.slew,
         excitation_hold=(args.hold_min, arm_datagen.EXCITATION_HOLD[1]),
     )
