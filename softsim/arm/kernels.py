@@ -107,6 +107,8 @@ class RodScratch:
     couple_transport: wp.array2d(dtype=wp.vec3)  # kappa_j x tau_j D0_j [N m]
     path_stretch: wp.array(dtype=float)  # (W,) sum_j l0_j (1 + sigma_j . e3) [m]
     path_bend: wp.array(dtype=wp.vec3)  # (W,) sum_j D0_j kappa_j [rad]
+    path_stretch_part: wp.array2d(dtype=float)  # l0_j (1 + sigma_j . e3), summed in order when `ordered`
+    path_bend_part: wp.array2d(dtype=wp.vec3)  # D0_j kappa_j, ditto
 
 
 @wp.func
@@ -216,6 +218,7 @@ def strain_at(
     w: int,
     begin: int,
     end: int,
+    ordered: int,
     s: RodScratch,
 ):
     for j in range(begin, end):
@@ -235,10 +238,18 @@ def strain_at(
             qa = q[w, j - 1]
         kappa = quat_rotation_vector64(wp.quat_inverse(qa) * q[w, j]) / p.rest_voronoi[j]
         s.curvature[w, j] = kappa
-        # Tendon path sums (stage 3) as atomic adds: differentiable, unlike a loop-carried sum.
-        sigma3 = s.shear_strain[w, j][2]
-        wp.atomic_add(s.path_stretch, w, l0 * (1.0 + sigma3))
-        wp.atomic_add(s.path_bend, w, p.rest_voronoi[j] * kappa)
+        # Tendon path sums (stage 3). As atomic adds they are differentiable, unlike a loop-carried sum, and
+        # in order when one thread runs every j (the fused kernel); with one thread per element (CUDA) the
+        # order of float atomics varies from run to run, so `ordered` stores the terms for stage 3 to sum
+        # in order instead (deterministic, the fused kernel's order).
+        stretch_term = l0 * (1.0 + s.shear_strain[w, j][2])
+        bend_term = p.rest_voronoi[j] * kappa
+        if ordered != 0:
+            s.path_stretch_part[w, j] = stretch_term
+            s.path_bend_part[w, j] = bend_term
+        else:
+            wp.atomic_add(s.path_stretch, w, stretch_term)
+            wp.atomic_add(s.path_bend, w, bend_term)
 
 
 # ---- stage 3: steppers and tendon tension -------------------------------------------------------------
@@ -265,6 +276,7 @@ def tendons_at(
     command: wp.array2d(dtype=float),
     dt: float,
     w: int,
+    ordered: int,
     theta_out: wp.array2d(dtype=float),
     rate_out: wp.array2d(dtype=float),
     tension_out: wp.array2d(dtype=float),
@@ -278,6 +290,12 @@ def tendons_at(
     k_t = p.tendon_stiffness[pw]
     stretch = s.path_stretch[w]
     bend = s.path_bend[w]
+    if ordered != 0:  # the terms strain_at stored, summed as the fused kernel's atomic adds are
+        stretch = float(0.0)
+        bend = wp.vec3(0.0, 0.0, 0.0)
+        for j in range(p.element_count):
+            stretch += s.path_stretch_part[w, j]
+            bend += s.path_bend_part[w, j]
     pretension = p.tendon_pretension[w % p.tendon_pretension.shape[0]]
     for k in range(TENDON_COUNT):
         actuator = stepper_update(p, theta_in[w, k], rate_in[w, k], command[w, k], dt)
@@ -436,9 +454,9 @@ def drift_kernel(
 
 
 @wp.kernel
-def strain_kernel(p: RodParams, v: wp.array2d(dtype=wp.vec3), s: RodScratch):
+def strain_kernel(p: RodParams, v: wp.array2d(dtype=wp.vec3), ordered: int, s: RodScratch):
     w, j = wp.tid()
-    strain_at(p, s.node_position_mid, s.orientation_mid, v, w, j, j + 1, s)
+    strain_at(p, s.node_position_mid, s.orientation_mid, v, w, j, j + 1, ordered, s)
 
 
 @wp.kernel
@@ -448,6 +466,7 @@ def tendons_kernel(
     rate_in: wp.array2d(dtype=float),
     command: wp.array2d(dtype=float),
     dt: float,
+    ordered: int,
     s: RodScratch,
     theta_out: wp.array2d(dtype=float),
     rate_out: wp.array2d(dtype=float),
@@ -462,6 +481,7 @@ def tendons_kernel(
         command,
         dt,
         w,
+        ordered,
         theta_out,
         rate_out,
         tension_out,
@@ -552,8 +572,8 @@ def fused_steps_kernel(
     decay_v, decay_omega = damping_decay(p, w, dt)
     for _step in range(substeps):
         drift_at(p, x, v, q, omega, half_dt, w, 0, n + 1, s)
-        strain_at(p, s.node_position_mid, s.orientation_mid, v, w, 0, n, s)
-        tendons_at(p, s, theta, rate, command, dt, w, theta, rate, tension)
+        strain_at(p, s.node_position_mid, s.orientation_mid, v, w, 0, n, 0, s)
+        tendons_at(p, s, theta, rate, command, dt, w, 0, theta, rate, tension)
         internal_at(p, s.orientation_mid, omega, tension, w, 0, n, s)
         kick_at(p, v, omega, tip_force, tip_couple, s, dt, decay_v, decay_omega, w, 0, n + 1, x, v, q, omega)
     cpu_restore_float_mode(csr)

@@ -59,6 +59,8 @@ class Solver:
         s.couple_transport = z(wp.vec3)
         s.path_stretch = z(float, (m.world_count,))
         s.path_bend = z(wp.vec3, (m.world_count,))
+        s.path_stretch_part = z(float)
+        s.path_bend_part = z(wp.vec3)
         return s
 
     def step(
@@ -140,12 +142,14 @@ class Solver:
                 s,
             ],
         )
-        wp.launch(kernels.strain_kernel, dim=(w, n), device=m.device, inputs=[m.params, s_in.node_velocity, s])
+        # Ordered tendon path sums (deterministic) unless recording for wp.Tape, which needs the atomic adds.
+        ordered = 0 if self.differentiable else 1
+        wp.launch(kernels.strain_kernel, dim=(w, n), device=m.device, inputs=[m.params, s_in.node_velocity, ordered, s])
         wp.launch(
             kernels.tendons_kernel,
             dim=w,
             device=m.device,
-            inputs=[m.params, s_in.capstan_angle, s_in.capstan_rate, c.capstan_angle_command, dt, s],
+            inputs=[m.params, s_in.capstan_angle, s_in.capstan_rate, c.capstan_angle_command, dt, ordered, s],
             outputs=[s_out.capstan_angle, s_out.capstan_rate, s_out.tendon_tension],
         )
         wp.launch(
