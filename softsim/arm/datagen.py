@@ -24,7 +24,7 @@ import numpy as np
 from softsim.arm.config import CameraConfig, RodArmConfig
 from softsim.arm.kernels import TENDON_COUNT
 from softsim.arm.observe import act_spec, obs_spec
-from softsim.arm.plant import ArmPlant
+from softsim.arm.plant import MAX_TIP_SPEED, ArmPlant
 from softsim.datagen import RobotEntry, StateMap, register_robot
 from softsim.spec import Spec
 
@@ -108,7 +108,7 @@ def make_entry(
     config: RodArmConfig = CONFIG,
     camera: CameraConfig | None = None,
     parameter_ranges: dict | None = None,
-    max_tip_speed: float | None = 10.0,
+    max_tip_speed: float | None = MAX_TIP_SPEED,
 ) -> RobotEntry:
     """A registry entry for the arm; :data:`ENTRY` is the default one.
 

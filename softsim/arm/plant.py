@@ -12,6 +12,9 @@ from softsim.arm.observe import TipCamera, act_spec, obs_spec, observe
 from softsim.arm.solver import Solver
 from softsim.params import check_positive
 
+MAX_TIP_SPEED = 10.0
+"""Default plausibility bound on the tip's mean speed over one control period [m/s] (see :class:`ArmPlant`)."""
+
 
 class ArmPlant:
     """A batch of simulated arms stepped at a fixed control period (DESIGN.md "Plant").
@@ -44,7 +47,7 @@ class ArmPlant:
         dt: float | None = None,
         camera: CameraConfig | None = None,
         parameters: dict | None = None,
-        max_tip_speed: float | None = 10.0,
+        max_tip_speed: float | None = MAX_TIP_SPEED,
     ):
         self.config = config or RodArmConfig()
         self.control_dt = check_positive("control_dt", control_dt, "s")

@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from softsim.arm import datagen as arm_datagen
+from softsim.arm.plant import MAX_TIP_SPEED
 from softsim.datagen import draw_episode
 from softsim.params import check_nonnegative, check_positive
 
@@ -41,6 +42,41 @@ class EpisodeExtremes:
     largest_tension: float
     """Largest tendon tension over the episode [N]."""
     parameters: dict
+
+
+def excitation_entry(
+    *,
+    slew: float = arm_datagen.COMMAND_RATE_LIMIT,
+    hold_min: float = arm_datagen.EXCITATION_HOLD[0],
+    youngs_spread: float | None = None,
+    slack_max: float | None = None,
+    max_tip_speed: float | None = MAX_TIP_SPEED,
+):
+    """The arm's registry entry with another excitation: slew limit, shortest hold and randomisation.
+
+    Args:
+        slew: command slew limit [rad/s], > 0.
+        hold_min: shortest hold [s], > 0 (the longest stays ``EXCITATION_HOLD[1]``).
+        youngs_spread: Young's modulus drawn within +- this fraction of the default, in [0, 1); ``None``
+            keeps ``PARAMETER_RANGES``.
+        slack_max: tendon slack drawn in [0, slack_max] [m]; ``None`` keeps ``PARAMETER_RANGES``.
+        max_tip_speed: the plant's tip-speed bound [m/s] (``None``: off, to measure a runaway rod).
+    """
+    check_positive("slew", slew, "rad/s")
+    check_positive("hold_min", hold_min, "s")
+    ranges = dict(arm_datagen.PARAMETER_RANGES)
+    if youngs_spread is not None:
+        if not check_nonnegative("youngs_spread", youngs_spread, "1") < 1.0:
+            raise ValueError(f"youngs_spread = {youngs_spread!r} is outside the allowed range [0, 1)")
+        e = arm_datagen.CONFIG.youngs_modulus
+        ranges["youngs_modulus"] = ((1.0 - youngs_spread) * e, (1.0 + youngs_spread) * e)
+    if slack_max is not None:
+        ranges["tendon_slack"] = (0.0, check_nonnegative("slack_max", slack_max, "m"))
+    return dataclasses.replace(
+        arm_datagen.make_entry(parameter_ranges=ranges, max_tip_speed=max_tip_speed),
+        act_rate_limit=slew,
+        excitation_hold=(hold_min, arm_datagen.EXCITATION_HOLD[1]),
+    )
 
 
 def sweep_batch(entry, *, seed: int, indices, seconds: float, device: str | None = None) -> list[EpisodeExtremes]:
@@ -112,19 +148,13 @@ def main(argv=None) -> int:
     parser.add_argument("--flag", type=float, default=0.05, help="print episodes moving more than this [m]")
     parser.add_argument("--device", default=None)
     args = parser.parse_args(argv)
-    check_positive("--slew", args.slew, "rad/s")
-    check_positive("--hold-min", args.hold_min, "s")
     check_nonnegative("--flag", args.flag, "m")
-    ranges = dict(arm_datagen.PARAMETER_RANGES)
-    if args.youngs_spread is not None:
-        e = arm_datagen.CONFIG.youngs_modulus
-        ranges["youngs_modulus"] = ((1.0 - args.youngs_spread) * e, (1.0 + args.youngs_spread) * e)
-    if args.slack_max is not None:
-        ranges["tendon_slack"] = (0.0, check_nonnegative("--slack-max", args.slack_max, "m"))
-    entry = dataclasses.replace(
-        arm_datagen.make_entry(parameter_ranges=ranges, max_tip_speed=None),
-        act_rate_limit=args.slew,
-        excitation_hold=(args.hold_min, arm_datagen.EXCITATION_HOLD[1]),
+    entry = excitation_entry(
+        slew=args.slew,
+        hold_min=args.hold_min,
+        youngs_spread=args.youngs_spread,
+        slack_max=args.slack_max,
+        max_tip_speed=None,
     )
     start = time.perf_counter()
     everything: list[EpisodeExtremes] = []
