@@ -23,6 +23,12 @@ def add_cli(sub) -> None:
     )
     p.add_argument("--model", default=None, help="use this Neural ODE checkpoint instead of the cached arm model")
     p.add_argument("--seconds", type=float, default=None, help="trial length [s] (default: lead-in + 2 laps, 42.5 s)")
+    p.add_argument(
+        "--tube-radius",
+        type=float,
+        default=None,
+        help="radius of the safety tube [m] (default 0.010, the paper's)",
+    )
     p.add_argument("--no-recording", action="store_true", help="do not write arm-square.rrd")
     p.add_argument(
         "--threads",
@@ -42,7 +48,7 @@ def add_cli(sub) -> None:
 def _run_arm_square(args) -> int:
     import torch
 
-    from scenes.arm_square import run_arm_square
+    from scenes.arm_square import SquareTask, run_arm_square
 
     if args.threads < 1:
         raise ValueError(f"--threads = {args.threads} must be an integer >= 1")
@@ -56,6 +62,7 @@ def _run_arm_square(args) -> int:
         cache_dir=args.cache_dir,
         model=args.model,
         seconds=args.seconds,
+        task=None if args.tube_radius is None else SquareTask(tube_radius=args.tube_radius),
         record=not args.no_recording,
         processes=args.processes,
     )
