@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from control.safety import FilterDecision, SafeSet
+from control.safety import FilterDecision, PendingDecision, SafeSet, select
 from softsim.params import check_positive
 
 __all__ = ["LinearModel", "PID", "PIDRecord", "PassThroughFilter"]
@@ -115,12 +115,25 @@ class PassThroughFilter:
     @torch.inference_mode()
     def filter(self, x0, X, U, optimum_index: int, *, step: int = 0) -> FilterDecision:
         """Return the optimum; report ``h`` when a safe set is given."""
-        min_h = h_now = math.nan
+        pending = self.decide(x0, X, U, optimum_index, step=step)
+        return pending.finish(pending.readback.cpu().numpy())
+
+    @torch.inference_mode()
+    def decide(self, x0, X, U, optimum_index, *, step: int = 0) -> PendingDecision:
+        """:meth:`filter` as a :class:`control.safety.PendingDecision` (no host round trip)."""
+        opt = torch.as_tensor(optimum_index, device=X.device).long().reshape(())
+        values = [opt.to(torch.float64)]
         if self.safe_set is not None:
             steps = step + 1 + torch.arange(X.shape[1], device=X.device)
-            min_h = float(self.safe_set.h(X[optimum_index], step=steps).amin())
-            h_now = float(self.safe_set.h(x0, step=step))
-        return FilterDecision(int(optimum_index), False, False, min_h, h_now, None, None)
+            values.append(self.safe_set.h(select(X, opt), step=steps).amin().to(torch.float64))
+            values.append(torch.as_tensor(self.safe_set.h(x0, step=step), device=X.device).to(torch.float64))
+        readback = torch.stack(values)
+
+        def finish(v) -> FilterDecision:
+            min_h, h_now = (float(v[1]), float(v[2])) if self.safe_set is not None else (math.nan, math.nan)
+            return FilterDecision(int(v[0]), False, False, min_h, h_now, None, None)
+
+        return PendingDecision(index=opt, admissible=None, readback=readback, finish=finish)
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,8 @@ import numpy as np
 import torch
 
 from control.mapping import ReciprocalMapping
-from control.safety import FilterDecision, Intervention
+from control.safety import FilterDecision, Intervention, PendingDecision, select
+from control.sbmpc import NO_FINITE_COST
 
 __all__ = ["CUDAGraphRollout", "GenericController", "StepRecord", "StepTimings"]
 
@@ -31,7 +32,8 @@ class StepTimings:
     filter_ms: float
     mapping_ms: float
     update_ms: float
-    """Sampler-mean and mismatch updates."""
+    """Sampler-mean update and the period's one read-back from the device (on CUDA without
+    ``synchronize_timings``, the wait for the rollout lands here)."""
     total_ms: float
     """The whole call, input checks included."""
 
@@ -75,10 +77,12 @@ class GenericController:
     Args:
         model: the :class:`control.dynamics.DynamicsModel` whose ``rollout`` predicts the candidates.
         sampler: an :class:`control.sbmpc.SBMPC` (anything with ``samples``, ``horizon``, ``state_dim``,
-            ``action_dim``, ``device``, ``dtype``, ``reset``, ``sample``, ``evaluate``, ``optimum`` and
-            ``update``).
+            ``action_dim``, ``device``, ``dtype``, ``reset``, ``sample``, ``evaluate`` and ``update``;
+            ``update_deferred``, where present, is used instead of ``update``: docs/controller.md, "One
+            read-back per period").
         safety_filter: an :class:`control.safety.AdaptiveCBF`, a pass-through filter, or ``None`` (no
-            filter: the optimum is always applied).
+            filter: the optimum is always applied); anything with ``reset``, ``update`` and ``filter``, and
+            ``decide`` to be resolved with the period's one read-back.
         mapping: a :class:`control.mapping.ReciprocalMapping`; default a new one.
         synchronize_timings: on CUDA, synchronise at each stage boundary so the timings are the stages'
             own (costs a few microseconds per stage).
@@ -132,8 +136,9 @@ class GenericController:
         """The chosen candidate's prediction of the next observed state, shape (n,)."""
 
     def _state(self, obs_state) -> torch.Tensor:
+        """The observed state as a CPU tensor of the sampler's dtype, checked (no device round trip)."""
         n = self.model.state_dim
-        x = torch.as_tensor(obs_state, dtype=self.sampler.dtype, device=self.sampler.device)
+        x = torch.as_tensor(obs_state).detach().to("cpu", self.sampler.dtype)
         if x.shape != (n,):
             raise ValueError(f"obs_state must have shape ({n},), got {tuple(x.shape)}")
         finite = torch.isfinite(x)
@@ -164,15 +169,18 @@ class GenericController:
                 wrong shape.
         """
         t_start = time.perf_counter()
-        x0 = self._state(obs_state)
+        x_host = self._state(obs_state)
         sampler, K = self.sampler, self.sampler.samples
         prediction_error = math.nan
-        if self.predicted_next is not None:
+        if self.predicted_next is not None:  # both on the host: nothing waits for the device
             if self.safety_filter is not None:
-                prediction_error = float(self.safety_filter.update(x0, self.predicted_next))
+                prediction_error = float(self.safety_filter.update(x_host, self.predicted_next))
             else:
-                prediction_error = float((x0 - self.predicted_next).norm())
+                prediction_error = float((x_host - self.predicted_next).norm())
+        x0 = x_host.to(sampler.device)
 
+        # Everything from here to the one read-back below is enqueued on the device without waiting for
+        # it, so on CUDA the host prepares the cost, filter and update while the rollout runs.
         t, _ = self._mark(t_start)
         samples = sampler.sample()
         U = samples.actions
@@ -185,38 +193,68 @@ class GenericController:
         t, rollout_ms = self._mark(t)
 
         costs = sampler.evaluate(X, U)
-        opt = sampler.optimum(costs)
+        opt = torch.argmin(costs)  # sampler.optimum without the host round trip
         t, cost_ms = self._mark(t)
 
+        decide = getattr(self.safety_filter, "decide", None)
         if self.safety_filter is None:
-            decision = FilterDecision(opt, False, False, math.nan, math.nan, None, None)
-        else:
-            decision = self.safety_filter.filter(x0, X, U, opt, step=self.step_index)
+            pending = PendingDecision(opt, None, opt.to(torch.float64).reshape(1), _unfiltered)
+        elif decide is not None:
+            pending = decide(x0, X, U, opt, step=self.step_index)
+        else:  # a filter with only ``filter``: decided on the host
+            decided = self.safety_filter.filter(x0, X, U, int(opt), step=self.step_index)
+            index = torch.tensor(decided.index, device=X.device)
+            pending = PendingDecision(index, decided.admissible, index.to(torch.float64).reshape(1), lambda _v: decided)
         t, filter_ms = self._mark(t)
 
         self.mapping.bind(X, U)
-        u = self.mapping.first_input(decision.index)
-        self.predicted_next = X[decision.index, 0].clone()
-        action = u.detach().to("cpu", torch.float64).numpy().copy()
+        u = self.mapping.first_input_at(pending.index)
+        predicted = select(X, pending.index)[0]
         t, mapping_ms = self._mark(t)
 
-        admissible = decision.admissible if self.mean_from_admissible else None
-        sampler.update(samples, costs, admissible=admissible, applied_action=u)
+        admissible = pending.admissible if self.mean_from_admissible else None
+        if hasattr(sampler, "update_deferred"):
+            _w, finite, undo = sampler.update_deferred(samples, costs, admissible=admissible, applied_action=u)
+        else:
+            sampler.update(samples, costs, admissible=admissible, applied_action=u)
+            finite, undo = torch.ones((), dtype=torch.bool, device=X.device), None
+        m, n, r = u.numel(), predicted.numel(), pending.readback.numel()
+        host = (
+            torch.cat(
+                [
+                    pending.readback,
+                    torch.stack([opt, finite, samples.clipped.sum(), samples.rate_limited.sum()]).to(torch.float64),
+                    torch.stack([select(costs, pending.index), select(costs, opt)]).to(torch.float64),
+                    u.to(torch.float64),
+                    predicted.to(torch.float64),
+                ]
+            )
+            .cpu()
+            .numpy()
+        )
+        opt_index, ok, clipped_count, rate_limited_count = (int(v) for v in host[r : r + 4])
+        if not ok:
+            undo()
+            raise ValueError(NO_FINITE_COST)
+        decision = pending.finish(host[:r])
+        cost, optimum_cost = float(host[r + 4]), float(host[r + 5])
+        action = host[r + 6 : r + 6 + m].copy()
+        self.predicted_next = torch.as_tensor(host[r + 6 + m : r + 6 + m + n]).to(sampler.dtype)
         t_end, update_ms = self._mark(t)
 
         record = StepRecord(
             step=self.step_index,
             chosen_index=decision.index,
-            optimum_index=opt,
+            optimum_index=opt_index,
             intervened=decision.intervened,
             fallback=decision.fallback,
             min_h=decision.min_h,
             h_now=decision.h_now,
-            cost=float(costs[decision.index]),
-            optimum_cost=float(costs[opt]),
+            cost=cost,
+            optimum_cost=optimum_cost,
             prediction_error=prediction_error,
-            clipped_count=samples.clipped_count,
-            rate_limited_count=samples.rate_limited_count,
+            clipped_count=clipped_count,
+            rate_limited_count=rate_limited_count,
             timings=StepTimings(
                 sample_ms=sample_ms,
                 rollout_ms=rollout_ms,
@@ -230,6 +268,10 @@ class GenericController:
         )
         self.step_index += 1
         return action, record
+
+
+def _unfiltered(values) -> FilterDecision:
+    return FilterDecision(int(values[0]), False, False, math.nan, math.nan, None, None)
 
 
 class CUDAGraphRollout:

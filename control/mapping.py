@@ -104,3 +104,16 @@ class ReciprocalMapping:
     def first_input(self, prediction_index) -> torch.Tensor:
         """The input ``(m,)`` to apply now: the first entry of :meth:`inverse`."""
         return self.inverse(prediction_index)[0]
+
+    def first_input_at(self, prediction_index: torch.Tensor) -> torch.Tensor:
+        """:meth:`first_input` for a 0-d integer tensor on the bound tensors' device, without a host round trip.
+
+        The index is not range-checked (that would need its value on the host): pass one the filter chose
+        among the bound candidates.
+        """
+        if self.predictions is None:
+            raise ValueError("nothing is bound: call bind(predictions, inputs) first")
+        i = prediction_index.reshape(1)
+        if self.pairing is not None:
+            i = self.pairing.index_select(0, i)
+        return self.inputs.index_select(0, i)[0, 0]

@@ -13,6 +13,7 @@ condition, the selection rule and how they map to the paper's Phi, Pi and theta-
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,10 +30,17 @@ __all__ = [
     "OutsideCircles",
     "OutsideCylinders",
     "OutsideSpheres",
+    "PendingDecision",
     "SafeSet",
     "StateBox",
+    "select",
     "Tube",
 ]
+
+
+def select(t: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``t[index]`` for a 0-d integer device tensor, without the host round trip ``t[index]`` makes."""
+    return t.index_select(0, index.reshape(1)).squeeze(0)
 
 
 def _array(name: str, value, shape_hint: str, ndim: int) -> np.ndarray:
@@ -432,6 +440,25 @@ class FilterDecision:
     """The record of this intervention, or ``None``."""
 
 
+@dataclass(frozen=True)
+class PendingDecision:
+    """A filter's choice enqueued on the device, before any value has come back to the host.
+
+    A controller gathers :attr:`readback` with its own values into one transfer, then calls
+    :attr:`finish` with the host copy of :attr:`readback` to get the :class:`FilterDecision` (and to log the
+    intervention), so one period needs one host round trip.
+    """
+
+    index: torch.Tensor
+    """The chosen candidate, a 0-d long tensor on the predictions' device."""
+    admissible: torch.Tensor | None
+    """``(K,)`` bool mask, or ``None`` for a pass-through filter."""
+    readback: torch.Tensor
+    """1-D float64 device tensor of what :attr:`finish` needs."""
+    finish: Callable[[np.ndarray], FilterDecision]
+    """``finish(readback.cpu().numpy())`` -> :class:`FilterDecision`."""
+
+
 class AdaptiveCBF:
     """Adaptive robust discrete-time CBF filter over sampled candidate trajectories.
 
@@ -579,52 +606,84 @@ class AdaptiveCBF:
         Returns:
             :class:`FilterDecision`; every intervention is also appended to :attr:`interventions`.
         """
+        pending = self.decide(x0, X, U, optimum_index, step=step)
+        return pending.finish(pending.readback.cpu().numpy())
+
+    @torch.inference_mode()
+    def decide(self, x0, X, U, optimum_index, *, step: int = 0) -> PendingDecision:
+        """:meth:`filter` without a host round trip: the choice as device tensors, resolved later.
+
+        Args:
+            x0, X, U, step: as for :meth:`filter`.
+            optimum_index: ``argmin J`` as an int or a 0-d integer tensor (on ``X``'s device, so that nothing
+                waits for the rollout).
+
+        Returns:
+            :class:`PendingDecision`; ``finish(readback on the host)`` gives what :meth:`filter` returns and
+            logs the intervention.
+        """
         K = X.shape[0]
-        if not 0 <= int(optimum_index) < K:
+        if not isinstance(optimum_index, torch.Tensor) and not 0 <= int(optimum_index) < K:
             raise ValueError(f"optimum_index must be in [0, {K}), got {optimum_index}")
-        opt = int(optimum_index)
+        opt = torch.as_tensor(optimum_index, device=X.device).long().reshape(())
         h0, hX, slack, adm = self.evaluate(x0, X, U, step=step)
         min_h = torch.nan_to_num(hX.amin(-1), nan=-math.inf)
-        fallback = False
-        if bool(adm[opt]):
-            idx = opt
-        elif bool(adm.any()):
-            diff = X - X[opt]
-            if self.distance_weight is not None:
-                diff = diff * self._t("w", self.distance_weight, X)
-            dist2 = diff.square().sum((1, 2))
-            dist2 = torch.where(adm, dist2, torch.full_like(dist2, math.inf))
-            idx = int(torch.argmin(dist2))
-        else:
-            idx = int(torch.argmax(min_h))
-            fallback = True
-        record = None
-        if idx != opt or fallback:
-            diff = X[idx] - X[opt]
-            if self.distance_weight is not None:
-                diff = diff * self._t("w", self.distance_weight, X)
-            record = Intervention(
-                step=int(step),
-                optimum_index=opt,
-                chosen_index=idx,
-                fallback=fallback,
-                admissible_count=int(adm.sum()),
-                optimum_slack=float(slack[opt].amin()),
-                optimum_min_h=float(min_h[opt]),
-                chosen_min_h=float(min_h[idx]),
-                distance=float(diff.norm()),
-                mismatch=float(self.mismatch),
-            )
-            self.interventions.append(record)
-        return FilterDecision(
-            index=idx,
-            intervened=idx != opt,
-            fallback=fallback,
-            min_h=float(min_h[idx]),
-            h_now=float(h0),
-            admissible=adm,
-            intervention=record,
+        optimum_ok, any_ok = select(adm, opt), adm.any()
+        weight = None if self.distance_weight is None else self._t("w", self.distance_weight, X)
+        diff = X - select(X, opt)
+        if weight is not None:
+            diff = diff * weight
+        dist2 = diff.square().sum((1, 2))
+        nearest = torch.argmin(torch.where(adm, dist2, torch.full_like(dist2, math.inf)))
+        least_unsafe = torch.argmax(min_h)
+        idx = torch.where(optimum_ok, opt, torch.where(any_ok, nearest, least_unsafe))
+        fallback = ~any_ok
+        readback = torch.stack(
+            [
+                v.to(torch.float64)
+                for v in (
+                    idx,
+                    opt,
+                    fallback,
+                    adm.sum(),
+                    select(slack, opt).amin(),
+                    select(min_h, opt),
+                    select(min_h, idx),
+                    select(dist2, idx).sqrt(),
+                    h0,
+                )
+            ]
         )
+        mismatch = float(self.mismatch)
+
+        def finish(values) -> FilterDecision:
+            i, o, fb = int(values[0]), int(values[1]), bool(values[2])
+            record = None
+            if i != o or fb:
+                record = Intervention(
+                    step=int(step),
+                    optimum_index=o,
+                    chosen_index=i,
+                    fallback=fb,
+                    admissible_count=int(values[3]),
+                    optimum_slack=float(values[4]),
+                    optimum_min_h=float(values[5]),
+                    chosen_min_h=float(values[6]),
+                    distance=float(values[7]),
+                    mismatch=mismatch,
+                )
+                self.interventions.append(record)
+            return FilterDecision(
+                index=i,
+                intervened=i != o,
+                fallback=fb,
+                min_h=float(values[6]),
+                h_now=float(values[8]),
+                admissible=adm,
+                intervention=record,
+            )
+
+        return PendingDecision(index=idx, admissible=adm, readback=readback, finish=finish)
 
     def update(self, observed_state, predicted_state) -> float:
         """Update ``delta_hat`` from one observed one-step prediction error.

@@ -194,6 +194,9 @@ class CategoricalAction:
         check_scalar("CategoricalAction.learning_rate", self.learning_rate, "", low=0.0, high=1.0, low_open=True)
 
 
+NO_FINITE_COST = "no candidate has a finite cost: the model's predictions are not finite"
+
+
 @dataclass(frozen=True)
 class Samples:
     """One batch of candidate input sequences and how the limits shaped it."""
@@ -206,10 +209,20 @@ class Samples:
     """The continuous mean ``mean_c`` the batch was drawn around, shape (H, m_c)."""
     categories: torch.Tensor | None
     """Index into each categorical component's ``values``, shape (K, H, c), or ``None``."""
-    clipped_count: int
-    """Number of candidates in which the box limits changed at least one entry."""
-    rate_limited_count: int
-    """Number of candidates in which the rate limit changed at least one entry."""
+    clipped: torch.Tensor
+    """``(K,)`` bool: the box limits changed at least one entry of the candidate."""
+    rate_limited: torch.Tensor
+    """``(K,)`` bool: the rate limit changed at least one entry of the candidate."""
+
+    @property
+    def clipped_count(self) -> int:
+        """Number of candidates in which the box limits changed at least one entry."""
+        return int(self.clipped.sum())
+
+    @property
+    def rate_limited_count(self) -> int:
+        """Number of candidates in which the rate limit changed at least one entry."""
+        return int(self.rate_limited.sum())
 
     @property
     def noise(self) -> torch.Tensor:
@@ -499,8 +512,8 @@ class SBMPC:
             continuous=U_c,
             mean=mean_c.clone(),
             categories=categories,
-            clipped_count=int(clipped.sum()),
-            rate_limited_count=int(rate_limited.sum()),
+            clipped=clipped,
+            rate_limited=rate_limited,
         )
 
     # ------------------------------------------------------------------------------------------- evaluate
@@ -549,15 +562,20 @@ class SBMPC:
         Raises:
             ValueError: if no candidate has a finite cost.
         """
+        w, finite = self._weights(samples, costs, admissible)
+        if not bool(finite):
+            raise ValueError(NO_FINITE_COST)
+        return w
+
+    def _weights(self, samples: Samples, costs: torch.Tensor, admissible: torch.Tensor | None):
+        """:meth:`weights` and whether any candidate has a finite cost (a 0-d bool tensor), unchecked."""
         S = costs
         if self.information_cost and samples.mean.numel():
             scaled_mean = (samples.mean / self._sigma_c**2).reshape(-1)
             S = S + self.lambda_ * (samples.continuous.flatten(1) @ scaled_mean)
-        if admissible is not None and bool(admissible.any()):
-            S = torch.where(admissible, S, torch.full_like(S, math.inf))
-        if not bool(torch.isfinite(S).any()):
-            raise ValueError("no candidate has a finite cost: the model's predictions are not finite")
-        return torch.softmax(-(S - S.min()) / self.lambda_, dim=0)
+        if admissible is not None:  # only the admissible ones count, when there are any
+            S = torch.where(admissible | ~admissible.any(), S, torch.full_like(S, math.inf))
+        return torch.softmax(-(S - S.min()) / self.lambda_, dim=0), torch.isfinite(S).any()
 
     @torch.inference_mode()
     def update(self, samples: Samples, costs: torch.Tensor, *, admissible=None, applied_action=None) -> torch.Tensor:
@@ -576,6 +594,41 @@ class SBMPC:
             The weights ``(K,)``.
         """
         w = self.weights(samples, costs, admissible)
+        self._move_mean(samples, w)
+        if applied_action is not None:
+            self.previous_action = self._check_action(applied_action)
+        self.last_weights = w
+        return w
+
+    @torch.inference_mode()
+    def update_deferred(self, samples: Samples, costs: torch.Tensor, *, admissible=None, applied_action=None):
+        """:meth:`update` without a host round trip, for a controller that reads everything back at once.
+
+        The checks :meth:`update` makes on the spot come back as a device flag: the controller reads it with
+        its other values and, when no candidate had a finite cost, calls ``undo()`` (which restores the
+        mean, the probabilities and the previous action) and raises as :meth:`update` would.
+        ``applied_action`` must be one of this batch's first inputs (inside the limits by construction).
+
+        Returns:
+            ``(weights (K,), finite (0-d bool tensor), undo)``.
+        """
+        saved = (self.mean.clone(), [p.clone() for p in self.probabilities], self.previous_action)
+        w, finite = self._weights(samples, costs, admissible)
+        self._move_mean(samples, w)
+        if applied_action is not None:
+            self.previous_action = applied_action.reshape(-1).to(self.dtype).clone()
+        self.last_weights = w
+
+        def undo() -> None:
+            self.mean.copy_(saved[0])
+            for p, q in zip(self.probabilities, saved[1], strict=True):
+                p.copy_(q)
+            self.previous_action = saved[2]
+            self.last_weights = None
+
+        return w, finite, undo
+
+    def _move_mean(self, samples: Samples, w: torch.Tensor) -> None:
         # mean_c + sum_i w_i e_i = sum_i w_i U_c,i because the weights sum to 1: one vector-matrix product.
         new_mean = (w @ samples.continuous.flatten(1)).reshape(samples.mean.shape)
         if self._all_continuous:
@@ -593,10 +646,6 @@ class SBMPC:
         for p in self.probabilities:
             p[:-1] = p[1:].clone()
         self._refresh_mode()
-        if applied_action is not None:
-            self.previous_action = self._check_action(applied_action)
-        self.last_weights = w
-        return w
 
     # ---------------------------------------------------------------------------------------- convenience
     def _check_state(self, x0) -> torch.Tensor:

@@ -120,6 +120,64 @@ def test_fallback_flag_fires_when_no_candidate_is_admissible():
     np.testing.assert_array_equal(u, ctrl.mapping.inputs[rec.chosen_index, 0].double().numpy())
 
 
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.gpu)])
+@pytest.mark.parametrize("eps", [0.0, 0.04])
+def test_step_makes_the_decisions_of_the_calls_made_one_by_one(device, eps):
+    """step() reads the device back once per period; the stage-by-stage API (sample, rollout, evaluate,
+    optimum, filter, first_input, update) on an identically seeded copy makes the same decisions, with
+    interventions (and, with a margin, fallbacks) among them."""
+    model, _, ctrl = _controller(seed=2, eps=np.full(H, eps), device=device)
+    _, _, twin = _controller(seed=2, eps=np.full(H, eps), device=device)
+    ctrl.reset(3)
+    twin.reset(3)
+    sampler, cbf, mapping = twin.sampler, twin.safety_filter, ReciprocalMapping()
+    x, predicted, kinds = np.zeros(4), None, set()
+    A, B = np.asarray(model.A), np.asarray(model.B)
+    for k in range(50):
+        u, rec = ctrl.step(x)
+        x0 = torch.as_tensor(x, dtype=sampler.dtype)
+        if predicted is not None:
+            assert rec.prediction_error == cbf.update(x0, predicted)
+        x0 = x0.to(device)
+        samples = sampler.sample()
+        X = model.rollout(x0.expand(sampler.samples, -1), samples.actions)
+        costs = sampler.evaluate(X, samples.actions)
+        opt = sampler.optimum(costs)
+        decision = cbf.filter(x0, X, samples.actions, opt, step=k)
+        mapping.bind(X, samples.actions)
+        u_twin = mapping.first_input(decision.index)
+        sampler.update(samples, costs, admissible=decision.admissible, applied_action=u_twin)
+        predicted = X[decision.index, 0].cpu()
+        np.testing.assert_array_equal(u, u_twin.double().cpu().numpy())
+        assert (rec.chosen_index, rec.optimum_index) == (decision.index, opt)
+        assert (rec.intervened, rec.fallback) == (decision.intervened, decision.fallback)
+        assert rec.min_h == decision.min_h and rec.h_now == decision.h_now
+        assert rec.cost == float(costs[decision.index]) and rec.clipped_count == samples.clipped_count
+        kinds.add("fallback" if rec.fallback else "intervened" if rec.intervened else "kept")
+        x = A @ x + B @ u
+    assert {"intervened", "kept"} <= kinds
+    assert ctrl.safety_filter.interventions == cbf.interventions
+    torch.testing.assert_close(ctrl.sampler.mean, sampler.mean, rtol=0, atol=0)
+
+
+def test_a_period_without_a_finite_cost_is_refused_and_changes_nothing():
+    class Diverged(LinearModel):
+        def rollout(self, x0, U):
+            return torch.full_like(super().rollout(x0, U), math.nan)
+
+    model, safe, ctrl = _controller()
+    ctrl.reset(0)
+    ctrl.step(np.zeros(4))
+    mean, previous = ctrl.sampler.mean.clone(), ctrl.sampler.previous_action.clone()
+    logged, step = len(ctrl.safety_filter.interventions), ctrl.step_index
+    ctrl.model = Diverged(model.A, model.B, dt=DT)
+    with pytest.raises(ValueError, match="finite cost"):
+        ctrl.step(np.zeros(4))
+    torch.testing.assert_close(ctrl.sampler.mean, mean, rtol=0, atol=0)
+    torch.testing.assert_close(ctrl.sampler.previous_action, previous, rtol=0, atol=0)
+    assert len(ctrl.safety_filter.interventions) == logged and ctrl.step_index == step
+
+
 def test_bad_inputs_raise_clear_errors():
     model, _, ctrl = _controller()
     with pytest.raises(ValueError, match=r"obs_state\[2\] = nan"):
