@@ -389,11 +389,15 @@ def kick_at(
     w: int,
     begin: int,
     end: int,
+    open_next: int,
     x_out: wp.array2d(dtype=wp.vec3d),
     v_out: wp.array2d(dtype=wp.vec3),
     q_out: wp.array2d(dtype=wp.quatd),
     omega_out: wp.array2d(dtype=wp.vec3),
 ):
+    # With open_next, the next step's opening half drift (drift_at's arithmetic on the values just
+    # computed) is written into the midpoint arrays too, so a chain of staged steps needs no drift kernel
+    # after the first. Each index reads only its own midpoint entries, before overwriting them.
     n = p.element_count
     half_dt = 0.5 * dt
     for i in range(begin, end):
@@ -401,6 +405,8 @@ def kick_at(
         if i == 0:
             x_out[w, 0] = p.base_position[w % p.base_position.shape[0]]
             v_out[w, 0] = wp.vec3(0.0, 0.0, 0.0)
+            if open_next != 0:
+                s.node_position_mid[w, 0] = p.base_position[w % p.base_position.shape[0]]
         else:
             m = node_mass(p, w, i)
             force = m * p.gravity[w % p.gravity.shape[0]] - s.node_force[w, i - 1]
@@ -410,7 +416,10 @@ def kick_at(
                 force += tip_force[w]
             vi = (v[w, i] + (dt / m) * force) * decay_v
             v_out[w, i] = vi
-            x_out[w, i] = s.node_position_mid[w, i] + wp.vec3d(half_dt * vi)
+            xi = s.node_position_mid[w, i] + wp.vec3d(half_dt * vi)
+            x_out[w, i] = xi
+            if open_next != 0:
+                s.node_position_mid[w, i] = xi + wp.vec3d(half_dt * vi)
         # Element i: (J/e) omega' = Delta^h(tau) + A^h(kappa x tau D0) + (e Q t x n) l0
         #            + (J omega / e) x omega + (J omega / e)(de/dt)/e + C_ext   [G18 eq. 2.14; PyElastica].
         if i < n:
@@ -435,7 +444,10 @@ def kick_at(
             torque += wp.cross(j_omega, om) + j_omega * (s.dilatation_rate[w, j] / e)
             om_new = (om + dt * e * wp.cw_div(torque, inertia)) * decay_omega
             omega_out[w, j] = om_new
-            q_out[w, j] = rotate_by(s.orientation_mid[w, j], quat_exp(half_dt * om_new))
+            qj = rotate_by(s.orientation_mid[w, j], quat_exp(half_dt * om_new))
+            q_out[w, j] = qj
+            if open_next != 0:
+                s.orientation_mid[w, j] = rotate_by(qj, quat_exp(half_dt * om_new))
 
 
 # ---- staged kernels (CUDA; differentiable path) ------------------------------------------------------
@@ -503,6 +515,7 @@ def kick_kernel(
     tip_couple: wp.array(dtype=wp.vec3),
     s: RodScratch,
     dt: float,
+    open_next: int,
     x_out: wp.array2d(dtype=wp.vec3d),
     v_out: wp.array2d(dtype=wp.vec3),
     q_out: wp.array2d(dtype=wp.quatd),
@@ -523,6 +536,7 @@ def kick_kernel(
         w,
         i,
         i + 1,
+        open_next,
         x_out,
         v_out,
         q_out,
@@ -575,5 +589,5 @@ def fused_steps_kernel(
         strain_at(p, s.node_position_mid, s.orientation_mid, v, w, 0, n, 0, s)
         tendons_at(p, s, theta, rate, command, dt, w, 0, theta, rate, tension)
         internal_at(p, s.orientation_mid, omega, tension, w, 0, n, s)
-        kick_at(p, v, omega, tip_force, tip_couple, s, dt, decay_v, decay_omega, w, 0, n + 1, x, v, q, omega)
+        kick_at(p, v, omega, tip_force, tip_couple, s, dt, decay_v, decay_omega, w, 0, n + 1, 0, x, v, q, omega)
     cpu_restore_float_mode(csr)

@@ -84,11 +84,7 @@ class Solver:
             raise ValueError("differentiable stepping advances one step per call (keep one State per step)")
         if substeps > 1 and self._spare is None:
             self._spare = model.state()
-        source = state_in
-        for k in range(substeps):
-            target = state_out if (substeps - 1 - k) % 2 == 0 else self._spare
-            self._staged(source, target, control, dt)
-            source = target
+        self._staged(state_in, state_out, control, dt, int(substeps))
 
     def _fused(self, s_in: State, s_out: State, c: Control, dt: float, substeps: int) -> None:
         wp = warp()
@@ -123,7 +119,11 @@ class Solver:
             device=m.device,
         )
 
-    def _staged(self, s_in: State, s_out: State, c: Control, dt: float) -> None:
+    def _staged(self, state_in: State, state_out: State, c: Control, dt: float, substeps: int) -> None:
+        """``substeps`` steps as per-index kernels, ping-ponging between ``state_out`` and a spare state:
+        the opening half drift, then per step strain, tendons, internal forces and the kick, whose kernel
+        also writes the next step's opening half drift (the same arithmetic as the drift kernel), so a
+        step is four launches after the first."""
         wp = warp()
         m = self.model
         s = self._new_scratch() if self.differentiable else self._scratch
@@ -134,50 +134,60 @@ class Solver:
             device=m.device,
             inputs=[
                 m.params,
-                s_in.node_position,
-                s_in.node_velocity,
-                s_in.element_orientation,
-                s_in.element_angular_velocity,
+                state_in.node_position,
+                state_in.node_velocity,
+                state_in.element_orientation,
+                state_in.element_angular_velocity,
                 0.5 * dt,
                 s,
             ],
         )
         # Ordered tendon path sums (deterministic) unless recording for wp.Tape, which needs the atomic adds.
         ordered = 0 if self.differentiable else 1
-        wp.launch(kernels.strain_kernel, dim=(w, n), device=m.device, inputs=[m.params, s_in.node_velocity, ordered, s])
-        wp.launch(
-            kernels.tendons_kernel,
-            dim=w,
-            device=m.device,
-            inputs=[m.params, s_in.capstan_angle, s_in.capstan_rate, c.capstan_angle_command, dt, ordered, s],
-            outputs=[s_out.capstan_angle, s_out.capstan_rate, s_out.tendon_tension],
-        )
-        wp.launch(
-            kernels.internal_kernel,
-            dim=(w, n),
-            device=m.device,
-            inputs=[m.params, s_in.element_angular_velocity, s_out.tendon_tension, s],
-        )
-        wp.launch(
-            kernels.kick_kernel,
-            dim=(w, n + 1),
-            device=m.device,
-            inputs=[
-                m.params,
-                s_in.node_velocity,
-                s_in.element_angular_velocity,
-                c.tip_force,
-                c.tip_couple,
-                s,
-                dt,
-            ],
-            outputs=[
-                s_out.node_position,
-                s_out.node_velocity,
-                s_out.element_orientation,
-                s_out.element_angular_velocity,
-            ],
-        )
+        source = state_in
+        for k in range(substeps):
+            target = state_out if (substeps - 1 - k) % 2 == 0 else self._spare
+            wp.launch(
+                kernels.strain_kernel,
+                dim=(w, n),
+                device=m.device,
+                inputs=[m.params, source.node_velocity, ordered, s],
+            )
+            wp.launch(
+                kernels.tendons_kernel,
+                dim=w,
+                device=m.device,
+                inputs=[m.params, source.capstan_angle, source.capstan_rate, c.capstan_angle_command, dt, ordered, s],
+                outputs=[target.capstan_angle, target.capstan_rate, target.tendon_tension],
+            )
+            wp.launch(
+                kernels.internal_kernel,
+                dim=(w, n),
+                device=m.device,
+                inputs=[m.params, source.element_angular_velocity, target.tendon_tension, s],
+            )
+            wp.launch(
+                kernels.kick_kernel,
+                dim=(w, n + 1),
+                device=m.device,
+                inputs=[
+                    m.params,
+                    source.node_velocity,
+                    source.element_angular_velocity,
+                    c.tip_force,
+                    c.tip_couple,
+                    s,
+                    dt,
+                    1 if k < substeps - 1 else 0,
+                ],
+                outputs=[
+                    target.node_position,
+                    target.node_velocity,
+                    target.element_orientation,
+                    target.element_angular_velocity,
+                ],
+            )
+            source = target
 
     def capture(self, state_in: State, state_out: State, control: Control, dt: float, substeps: int):
         """Record ``substeps`` steps from ``state_in`` into ``state_out`` as a CUDA graph.

@@ -163,12 +163,14 @@ def test_world_i_of_a_batch_equals_a_single_world_run_bit_for_bit(mode):
             np.testing.assert_array_equal(batch.numpy()[name][i], value[0], err_msg=name)
 
 
-def test_fused_and_staged_kernels_agree():
+def test_fused_and_staged_kernels_agree_bit_for_bit_on_cpu():
+    # The same per-index functions, summed in the same order (ordered tendon sums) and with the staged
+    # kick opening the next step by the drift's own arithmetic: on one CPU compiler, identical results.
     commands = np.array([[1.0, 0.2, -1.0, 0.0]])
     a = run(Model.from_config(CONFIG), commands, mode="fused").numpy()
     b = run(Model.from_config(CONFIG), commands, mode="staged").numpy()
     for name in a:
-        np.testing.assert_allclose(a[name], b[name], rtol=1e-6, atol=1e-9, err_msg=name)
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
 def test_opposite_tendons_give_mirrored_tips():
