@@ -75,6 +75,7 @@ def main(argv=None) -> int:
         hidden=(128, 128),
         seed=args.seed,
         device=args.device,
+        log=lambda line: print(line, file=sys.stderr, flush=True),
     )
     rmse = tip_rmse(result.horizon_rmse, entry.control_dt, times=(0.02, 1.0))
     print(
