@@ -17,7 +17,7 @@ import torch
 
 from control.mapping import ReciprocalMapping
 from control.safety import FilterDecision, Intervention, PendingDecision, select
-from control.sbmpc import NO_FINITE_COST
+from control.sbmpc import NO_FINITE_COST, SBMPC
 
 __all__ = ["CUDAGraphRollout", "GenericController", "StepRecord", "StepTimings"]
 
@@ -77,9 +77,9 @@ class GenericController:
     Args:
         model: the :class:`control.dynamics.DynamicsModel` whose ``rollout`` predicts the candidates.
         sampler: an :class:`control.sbmpc.SBMPC` (anything with ``samples``, ``horizon``, ``state_dim``,
-            ``action_dim``, ``device``, ``dtype``, ``reset``, ``sample``, ``evaluate`` and ``update``;
-            ``update_deferred``, where present, is used instead of ``update``: docs/controller.md, "One
-            read-back per period").
+            ``action_dim``, ``device``, ``dtype``, ``reset``, ``sample``, ``evaluate``, ``optimum`` and
+            ``update``; ``update_deferred``, where present, is used instead of ``update``, and the default
+            ``SBMPC.optimum`` is taken on the device: docs/controller.md, "One read-back per period").
         safety_filter: an :class:`control.safety.AdaptiveCBF`, a pass-through filter, or ``None`` (no
             filter: the optimum is always applied); anything with ``reset``, ``update`` and ``filter``, and
             ``decide`` to be resolved with the period's one read-back.
@@ -193,7 +193,10 @@ class GenericController:
         t, rollout_ms = self._mark(t)
 
         costs = sampler.evaluate(X, U)
-        opt = torch.argmin(costs)  # sampler.optimum without the host round trip
+        if getattr(sampler, "optimum", SBMPC.optimum) is SBMPC.optimum:
+            opt = torch.argmin(costs)  # SBMPC.optimum without the host round trip
+        else:  # a sampler's own choice of optimum is honoured, at the cost of a round trip
+            opt = torch.tensor(int(sampler.optimum(costs)), device=costs.device)
         t, cost_ms = self._mark(t)
 
         decide = getattr(self.safety_filter, "decide", None)

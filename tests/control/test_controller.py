@@ -287,3 +287,31 @@ def test_cuda_graph_rollout_matches_eager_and_the_controller_runs_on_cuda():
     ctrl.reset(1)
     _, records, path = _run(ctrl, model, 60)
     assert safe.h(torch.tensor(path[:, :2])).min() >= 0.0
+
+
+def test_a_samplers_own_optimum_is_honoured():
+    """A sampler subclass that picks its optimum differently (here: the second-best cost) is asked."""
+
+    class SecondBest(SBMPC):
+        @staticmethod
+        def optimum(costs):
+            return int(torch.argsort(costs)[1])
+
+    model, safe, ctrl = _controller(safety=False)
+    sampler = ctrl.sampler
+    custom = SecondBest(
+        model,
+        sampler.cost,
+        horizon=H,
+        samples=sampler.samples,
+        lambda_=0.1,
+        noise_sigma=0.5,
+        action_low=-2.0,
+        action_high=2.0,
+        generator=torch.Generator("cpu").manual_seed(0),
+    )
+    controller = GenericController(model, custom, PassThroughFilter(safe))
+    controller.reset(1)
+    _, record = controller.step(np.zeros(4))
+    costs = custom.evaluate(controller.mapping.predictions, controller.mapping.inputs)
+    assert record.optimum_index == record.chosen_index == int(torch.argsort(costs)[1])
