@@ -199,7 +199,7 @@ class GenericController:
             opt = torch.tensor(int(sampler.optimum(costs)), device=costs.device)
         t, cost_ms = self._mark(t)
 
-        decide = getattr(self.safety_filter, "decide", None)
+        decide = self.safety_filter.decide if _decides_on_device(self.safety_filter) else None
         if self.safety_filter is None:
             pending = PendingDecision(opt, None, opt.to(torch.float64).reshape(1), _unfiltered)
         elif decide is not None:
@@ -271,6 +271,17 @@ class GenericController:
         )
         self.step_index += 1
         return action, record
+
+
+def _decides_on_device(safety_filter) -> bool:
+    """Whether ``safety_filter.decide`` is the filter's decision: true when the most derived class that
+    defines ``filter`` or ``decide`` defines ``decide`` (so a subclass that overrides only ``filter`` is
+    asked through ``filter``)."""
+    for klass in type(safety_filter).__mro__:
+        names = vars(klass)
+        if "filter" in names or "decide" in names:
+            return "decide" in names
+    return False
 
 
 def _unfiltered(values) -> FilterDecision:

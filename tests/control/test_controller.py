@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -315,3 +316,20 @@ def test_a_samplers_own_optimum_is_honoured():
     _, record = controller.step(np.zeros(4))
     costs = custom.evaluate(controller.mapping.predictions, controller.mapping.inputs)
     assert record.optimum_index == record.chosen_index == int(torch.argsort(costs)[1])
+
+
+def test_a_filter_that_overrides_only_filter_is_asked_through_it():
+    """A subclass of AdaptiveCBF with its own ``filter`` (here: always the optimum) is not bypassed by the
+    inherited ``decide``."""
+
+    class KeepOptimum(AdaptiveCBF):
+        def filter(self, x0, X, U, optimum_index, *, step=0):
+            decision = super().filter(x0, X, U, optimum_index, step=step)
+            return dataclasses.replace(decision, index=int(optimum_index), intervened=False)
+
+    model, safe, ctrl = _controller()
+    ctrl.safety_filter = KeepOptimum(safe, gamma=0.3, eps=np.zeros(H))
+    ctrl.reset(1)
+    _, records, _ = _run(ctrl, model, 30)
+    assert all(r.chosen_index == r.optimum_index for r in records)
+    assert any(r.intervention is not None for r in records)  # the parent's decision did differ somewhere
