@@ -199,7 +199,7 @@ class GenericController:
             opt = torch.tensor(int(sampler.optimum(costs)), device=costs.device)
         t, cost_ms = self._mark(t)
 
-        decide = self.safety_filter.decide if _decides_on_device(self.safety_filter) else None
+        decide = self.safety_filter.decide if _prefers(self.safety_filter, "decide", "filter") else None
         if self.safety_filter is None:
             pending = PendingDecision(opt, None, opt.to(torch.float64).reshape(1), _unfiltered)
         elif decide is not None:
@@ -216,7 +216,7 @@ class GenericController:
         t, mapping_ms = self._mark(t)
 
         admissible = pending.admissible if self.mean_from_admissible else None
-        if hasattr(sampler, "update_deferred"):
+        if _prefers(sampler, "update_deferred", "update"):
             _w, finite, undo = sampler.update_deferred(samples, costs, admissible=admissible, applied_action=u)
         else:
             sampler.update(samples, costs, admissible=admissible, applied_action=u)
@@ -273,14 +273,18 @@ class GenericController:
         return action, record
 
 
-def _decides_on_device(safety_filter) -> bool:
-    """Whether ``safety_filter.decide`` is the filter's decision: true when the most derived class that
-    defines ``filter`` or ``decide`` defines ``decide`` (so a subclass that overrides only ``filter`` is
-    asked through ``filter``)."""
-    for klass in type(safety_filter).__mro__:
+def _prefers(obj, deferred: str, plain: str) -> bool:
+    """Whether ``obj.<deferred>`` (the one-read-back form) stands for ``obj.<plain>``: true when, in the class
+    of the object the method is bound to, the most derived class defining either defines ``deferred``. So a
+    subclass that overrides only ``plain`` (``filter``, ``update``) is asked through it."""
+    method = getattr(obj, deferred, None)
+    if method is None:
+        return False
+    owner = getattr(method, "__self__", obj)  # through wrappers that forward attributes
+    for klass in type(owner).__mro__:
         names = vars(klass)
-        if "filter" in names or "decide" in names:
-            return "decide" in names
+        if deferred in names or plain in names:
+            return deferred in names
     return False
 
 

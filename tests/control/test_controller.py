@@ -333,3 +333,30 @@ def test_a_filter_that_overrides_only_filter_is_asked_through_it():
     _, records, _ = _run(ctrl, model, 30)
     assert all(r.chosen_index == r.optimum_index for r in records)
     assert any(r.intervention is not None for r in records)  # the parent's decision did differ somewhere
+
+
+def test_a_sampler_that_overrides_only_update_is_asked_through_it():
+    class Counting(SBMPC):
+        calls = 0
+
+        def update(self, *args, **kwargs):
+            Counting.calls += 1
+            return super().update(*args, **kwargs)
+
+    model, safe, ctrl = _controller()
+    s = ctrl.sampler
+    counting = Counting(
+        model,
+        s.cost,
+        horizon=H,
+        samples=s.samples,
+        lambda_=0.1,
+        noise_sigma=0.5,
+        action_low=-2.0,
+        action_high=2.0,
+        generator=torch.Generator("cpu").manual_seed(0),
+    )
+    controller = GenericController(model, counting, ctrl.safety_filter)
+    controller.reset(1)
+    _run(controller, model, 5)
+    assert Counting.calls == 5
