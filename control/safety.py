@@ -487,6 +487,10 @@ class AdaptiveCBF:
         initial_mismatch: ``delta_hat`` at reset [state units], >= 0.
         input_set: optional input-domain set (e.g. :class:`InputBox`).
         distance_weight: ``(n,)`` weights ``W`` of the trajectory distance, >= 0; default ones.
+        fallback_tolerance: ``tau`` >= 0 [h units]. When no candidate is admissible, the fallback is the
+            largest ``min_j h(x_j)`` (``tau = 0``, the default), or, with ``tau > 0``, the candidate nearest
+            to the optimum among those whose ``min_j h(x_j)`` is within ``tau`` of the largest: nearly as
+            safe, and closer to what the cost wanted (docs/controller.md).
 
     Raises:
         ValueError: on bad arguments, naming the argument and its range.
@@ -505,6 +509,7 @@ class AdaptiveCBF:
         initial_mismatch: float = 0.0,
         input_set: SafeSet | None = None,
         distance_weight=None,
+        fallback_tolerance: float = 0.0,
     ):
         if not isinstance(safe_set, SafeSet) or safe_set.domain != "state":
             raise ValueError("safe_set must be a state-domain SafeSet")
@@ -523,6 +528,7 @@ class AdaptiveCBF:
         self.error_growth = check_positive("error_growth", error_growth, "")
         self.adaptive = bool(adaptive)
         self.initial_mismatch = check_nonnegative("initial_mismatch", initial_mismatch, "state units")
+        self.fallback_tolerance = check_nonnegative("fallback_tolerance", fallback_tolerance, "h units")
         j = np.arange(1, self.horizon + 1, dtype=np.float64)
         rho = self.error_growth
         self._growth = j if rho == 1.0 else (1.0 - rho**j) / (1.0 - rho)
@@ -601,7 +607,8 @@ class AdaptiveCBF:
         """Keep the optimum if admissible, else the nearest admissible candidate, else the least unsafe.
 
         "Nearest" is the smallest ``||W (X_i - X_opt)||_F`` over the whole predicted trajectory (first index
-        on ties); "least unsafe" is the largest ``min_j h(x_j)``, flagged as ``fallback``.
+        on ties); "least unsafe" is the largest ``min_j h(x_j)`` (see ``fallback_tolerance``), flagged as
+        ``fallback``.
 
         Returns:
             :class:`FilterDecision`; every intervention is also appended to :attr:`interventions`.
@@ -634,8 +641,12 @@ class AdaptiveCBF:
         if weight is not None:
             diff = diff * weight
         dist2 = diff.square().sum((1, 2))
-        nearest = torch.argmin(torch.where(adm, dist2, torch.full_like(dist2, math.inf)))
-        least_unsafe = torch.argmax(min_h)
+        inf = torch.full_like(dist2, math.inf)
+        nearest = torch.argmin(torch.where(adm, dist2, inf))
+        if self.fallback_tolerance > 0.0:  # the nearest of the nearly least unsafe
+            least_unsafe = torch.argmin(torch.where(min_h >= min_h.amax() - self.fallback_tolerance, dist2, inf))
+        else:
+            least_unsafe = torch.argmax(min_h)
         idx = torch.where(optimum_ok, opt, torch.where(any_ok, nearest, least_unsafe))
         fallback = ~any_ok
         readback = torch.stack(

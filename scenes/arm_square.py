@@ -291,6 +291,9 @@ class ControllerConfig:
     """Forgetting rate of the online mismatch estimate (control.safety.AdaptiveCBF default). [guess]"""
     error_growth: float = 1.0
     """Growth rho of a one-step mismatch over the horizon (1: linear, no contraction assumed). [guess]"""
+    fallback_tolerance: float = 0.0
+    """The CBF's fallback takes the candidate nearest the optimum among those within this much [m] of the
+    largest smallest TSF (control.safety.AdaptiveCBF; 0: the largest smallest TSF itself). [choice]"""
     pid_gains: tuple[float, float, float] = (1.5, 10.0, 0.0)
     """PID kp [rad/m], ki [rad/(m s)], kd [rad s/m] from the tip's (x, y) error to the bending command.
     The first mode's resonance (zeta = 0.05, a peak of 10) and 40 ms of stepper and sampling lag make the
@@ -324,6 +327,7 @@ class ControllerConfig:
         for name, g in zip(("kp", "ki", "kd"), self.pid_gains, strict=True):
             check_nonnegative(f"pid_gains {name}", g, "")
         check_nonnegative("pid_feedforward", self.pid_feedforward, "rad/m")
+        check_nonnegative("fallback_tolerance", self.fallback_tolerance, "m")
 
 
 class _CameraMismatch:
@@ -665,6 +669,7 @@ def _mpc_controller(view, cost, tube, eps, settings: ControllerConfig, *, safety
             eps=eps,
             adapt_rate=settings.adapt_rate,
             error_growth=settings.error_growth,
+            fallback_tolerance=settings.fallback_tolerance,
             smoothing=settings.mismatch_smoothing,
         )
     else:

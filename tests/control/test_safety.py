@@ -145,6 +145,8 @@ def _cbf(**kw):
         ({"error_growth": -1.0}, "error_growth"),
         ({"initial_mismatch": -1.0}, "initial_mismatch"),
         ({"input_set": StateBox([0.0], [1.0])}, "input_set"),
+        ({"fallback_tolerance": -0.1}, "fallback_tolerance"),
+        ({"fallback_tolerance": math.nan}, "fallback_tolerance"),
     ],
 )
 def test_filter_rejects_bad_arguments(kwargs, match):
@@ -234,6 +236,36 @@ def test_fallback_flag_fires_when_nothing_is_admissible():
     assert decision.fallback and decision.intervened and decision.index == 3
     np.testing.assert_allclose(decision.min_h, 0.45 - 0.5, rtol=1e-12)
     assert cbf.interventions[-1].fallback and cbf.interventions[-1].admissible_count == 0
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    K=st.integers(1, 12),
+    H=st.integers(1, 4),
+    seed=st.integers(0, 2**31 - 1),
+    tolerance=st.floats(0.0, 0.5),
+    opt=st.integers(0, 11),
+)
+def test_fallback_with_a_tolerance_is_the_nearest_of_the_nearly_least_unsafe(K, H, seed, tolerance, opt):
+    """Property: with nothing admissible, the fallback's min h is within the tolerance of the largest, and it
+    is the candidate nearest the optimum among those (tolerance 0: the largest min h itself)."""
+    rng = np.random.default_rng(seed)
+    opt = opt % K
+    x0 = np.array([0.7, 0.0])
+    X = x0 + np.cumsum(rng.normal(0, 0.3, (K, H, 2)), axis=1)
+    cbf = _cbf(eps=np.full(H, 10.0), fallback_tolerance=tolerance)  # a margin nothing meets
+    min_h = (np.linalg.norm(X, axis=-1) - 0.5).min(-1)
+    near = min_h >= min_h.max() - tolerance
+    assume(np.abs(min_h - (min_h.max() - tolerance)).min() > 1e-9 or tolerance == 0.0)
+    d = np.where(near, ((X - X[opt]) ** 2).sum((1, 2)), np.inf)
+    assume(K == 1 or near.sum() == 1 or np.sort(d)[1] - d.min() > 1e-9)
+    decision = cbf.filter(torch.tensor(x0), torch.tensor(X), None, opt)
+    assert decision.fallback
+    if tolerance == 0.0:
+        assert decision.index == int(np.argmax(min_h))
+    else:
+        assert near[decision.index] and decision.index == int(np.argmin(d))
+    assert decision.min_h >= min_h.max() - tolerance - 1e-12
 
 
 def test_input_set_makes_input_violations_inadmissible():
