@@ -29,6 +29,12 @@ def add_cli(sub) -> None:
         default=None,
         help="radius of the safety tube [m] (default 0.010, the paper's)",
     )
+    p.add_argument(
+        "--fallback-tolerance",
+        type=float,
+        default=None,
+        help="CBF fallback: nearest the optimum within this much [m] of the least unsafe (default 0)",
+    )
     p.add_argument("--no-recording", action="store_true", help="do not write arm-square.rrd")
     p.add_argument(
         "--threads",
@@ -48,7 +54,7 @@ def add_cli(sub) -> None:
 def _run_arm_square(args) -> int:
     import torch
 
-    from scenes.arm_square import SquareTask, run_arm_square
+    from scenes.arm_square import ControllerConfig, SquareTask, run_arm_square
 
     if args.threads < 1:
         raise ValueError(f"--threads = {args.threads} must be an integer >= 1")
@@ -63,6 +69,9 @@ def _run_arm_square(args) -> int:
         model=args.model,
         seconds=args.seconds,
         task=None if args.tube_radius is None else SquareTask(tube_radius=args.tube_radius),
+        settings=None
+        if args.fallback_tolerance is None
+        else ControllerConfig(fallback_tolerance=args.fallback_tolerance),
         record=not args.no_recording,
         processes=args.processes,
     )

@@ -309,13 +309,13 @@ def test_cli_runs_the_scene_with_a_given_model(cache, tmp_path, capsys):
     _root, checkpoint = cache
     args = ["run", "arm-square", "--trials", "2", "--out", str(tmp_path), "--model", str(checkpoint)]
     extra = ["--seconds", "0.3", "--seed", "4", "--device", "cpu", "--no-recording", "--tube-radius", "0.006"]
-    assert main([*args, *extra]) == 0
+    assert main([*args, *extra, "--fallback-tolerance", "0.001"]) == 0
     printed = capsys.readouterr().out
     for name in sq.CONTROLLERS:
         assert name in printed
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["trials"] == 2 and metrics["seed"] == 4 and metrics["controller_config"]["samples"] == 32
-    assert metrics["task"]["tube_radius"] == 0.006
+    assert metrics["task"]["tube_radius"] == 0.006 and metrics["controller_config"]["fallback_tolerance"] == 0.001
     assert not (tmp_path / "arm-square.rrd").exists()
 
 
@@ -386,6 +386,8 @@ def test_cli_reports_bad_arguments(tmp_path, capsys):
     assert "plant = 'emulator'" in capsys.readouterr().err
     assert main(["run", "arm-square", "--tube-radius", "0", "--out", str(tmp_path)]) == 2
     assert "tube_radius" in capsys.readouterr().err
+    assert main(["run", "arm-square", "--fallback-tolerance", "-1", "--out", str(tmp_path)]) == 2
+    assert "fallback_tolerance" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
