@@ -115,8 +115,7 @@ class PassThroughFilter:
     @torch.inference_mode()
     def filter(self, x0, X, U, optimum_index: int, *, step: int = 0) -> FilterDecision:
         """Return the optimum; report ``h`` when a safe set is given."""
-        pending = self.decide(x0, X, U, optimum_index, step=step)
-        return pending.finish(pending.readback.cpu().numpy())
+        return self.decide(x0, X, U, optimum_index, step=step).resolve()
 
     @torch.inference_mode()
     def decide(self, x0, X, U, optimum_index, *, step: int = 0) -> PendingDecision:

@@ -458,6 +458,10 @@ class PendingDecision:
     finish: Callable[[np.ndarray], FilterDecision]
     """``finish(readback.cpu().numpy())`` -> :class:`FilterDecision`."""
 
+    def resolve(self) -> FilterDecision:
+        """Read :attr:`readback` back on its own and :attr:`finish` (what a filter's ``filter`` returns)."""
+        return self.finish(self.readback.cpu().numpy())
+
 
 class AdaptiveCBF:
     """Adaptive robust discrete-time CBF filter over sampled candidate trajectories.
@@ -613,8 +617,7 @@ class AdaptiveCBF:
         Returns:
             :class:`FilterDecision`; every intervention is also appended to :attr:`interventions`.
         """
-        pending = self.decide(x0, X, U, optimum_index, step=step)
-        return pending.finish(pending.readback.cpu().numpy())
+        return self.decide(x0, X, U, optimum_index, step=step).resolve()
 
     @torch.inference_mode()
     def decide(self, x0, X, U, optimum_index, *, step: int = 0) -> PendingDecision:
@@ -636,10 +639,9 @@ class AdaptiveCBF:
         h0, hX, slack, adm = self.evaluate(x0, X, U, step=step)
         min_h = torch.nan_to_num(hX.amin(-1), nan=-math.inf)
         optimum_ok, any_ok = select(adm, opt), adm.any()
-        weight = None if self.distance_weight is None else self._t("w", self.distance_weight, X)
         diff = X - select(X, opt)
-        if weight is not None:
-            diff = diff * weight
+        if self.distance_weight is not None:
+            diff = diff * self._t("w", self.distance_weight, X)
         dist2 = diff.square().sum((1, 2))
         inf = torch.full_like(dist2, math.inf)
         nearest = torch.argmin(torch.where(adm, dist2, inf))

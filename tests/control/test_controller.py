@@ -19,7 +19,7 @@ DT = 0.1  # control period [s]
 H = 15
 
 
-def _controller(*, seed=0, eps=None, safety=True, samples=128, device="cpu"):
+def _controller(*, seed=0, eps=None, safety=True, samples=128, device="cpu", sampler_class=SBMPC):
     """Double integrator from the origin to a goal behind a circular obstacle of radius 0.2 m."""
     model = LinearModel.double_integrator(2, dt=DT, device=device)
     cost = QuadraticCost(
@@ -28,7 +28,7 @@ def _controller(*, seed=0, eps=None, safety=True, samples=128, device="cpu"):
         reference=[1.0, 1.0, 0.0, 0.0],
         terminal_weight=[50.0, 50.0, 5.0, 5.0],
     )
-    sampler = SBMPC(
+    sampler = sampler_class(
         model,
         cost,
         horizon=H,
@@ -298,23 +298,10 @@ def test_a_samplers_own_optimum_is_honoured():
         def optimum(costs):
             return int(torch.argsort(costs)[1])
 
-    model, safe, ctrl = _controller(safety=False)
-    sampler = ctrl.sampler
-    custom = SecondBest(
-        model,
-        sampler.cost,
-        horizon=H,
-        samples=sampler.samples,
-        lambda_=0.1,
-        noise_sigma=0.5,
-        action_low=-2.0,
-        action_high=2.0,
-        generator=torch.Generator("cpu").manual_seed(0),
-    )
-    controller = GenericController(model, custom, PassThroughFilter(safe))
+    _, _, controller = _controller(safety=False, sampler_class=SecondBest)
     controller.reset(1)
     _, record = controller.step(np.zeros(4))
-    costs = custom.evaluate(controller.mapping.predictions, controller.mapping.inputs)
+    costs = controller.sampler.evaluate(controller.mapping.predictions, controller.mapping.inputs)
     assert record.optimum_index == record.chosen_index == int(torch.argsort(costs)[1])
 
 
@@ -343,20 +330,7 @@ def test_a_sampler_that_overrides_only_update_is_asked_through_it():
             Counting.calls += 1
             return super().update(*args, **kwargs)
 
-    model, safe, ctrl = _controller()
-    s = ctrl.sampler
-    counting = Counting(
-        model,
-        s.cost,
-        horizon=H,
-        samples=s.samples,
-        lambda_=0.1,
-        noise_sigma=0.5,
-        action_low=-2.0,
-        action_high=2.0,
-        generator=torch.Generator("cpu").manual_seed(0),
-    )
-    controller = GenericController(model, counting, ctrl.safety_filter)
+    model, _, controller = _controller(sampler_class=Counting)
     controller.reset(1)
     _run(controller, model, 5)
     assert Counting.calls == 5
