@@ -40,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from control.controller import CUDAGraphRollout, GenericController  # noqa: E402
 from control.safety import AdaptiveCBF, OutsideSpheres, StateBox  # noqa: E402
 from control.sbmpc import SBMPC, QuadraticCost  # noqa: E402
+from control.tile_rollout import TileRollout  # noqa: E402
 
 STATE_DIM, ACTION_DIM = 10, 4  # arm-like dimensions
 DT = 1.0 / 32.0  # [s]; a power of two, as in the peer figures
@@ -93,8 +94,12 @@ class _LocalRK4MLP(torch.nn.Module):
         return torch.stack(out, 1)
 
 
-def ours(model, device, K, H, *, cuda_graph: bool):
-    """GenericController = SBMPC + adaptive CBF (box on every state, a sphere on the tip) + mapping."""
+def ours(model, device, K, H, *, rollout: str = "torch"):
+    """GenericController = SBMPC + adaptive CBF (box on every state, a sphere on the tip) + mapping.
+
+    ``rollout``: ``"torch"`` (the model's own rollout), ``"cuda_graph"`` (it, replayed as one CUDA graph)
+    or ``"tile"`` (:class:`control.tile_rollout.TileRollout`, one fused kernel).
+    """
     ref = torch.full((STATE_DIM,), 0.5)
     cost = QuadraticCost(state_weight=1.0, action_weight=0.01, reference=ref.numpy())
     sampler = SBMPC(
@@ -112,7 +117,12 @@ def ours(model, device, K, H, *, cuda_graph: bool):
         [[0.3, 0.3, 0.3]], 0.1, indices=(0, 1, 2)
     )
     cbf = AdaptiveCBF(safe, gamma=0.2, eps=0.01 * np.arange(1, H + 1))
-    rollout_model = CUDAGraphRollout(model, samples=K, horizon=H, device=device) if cuda_graph else model
+    if rollout == "cuda_graph":
+        rollout_model = CUDAGraphRollout(model, samples=K, horizon=H, device=device)
+    elif rollout == "tile":
+        rollout_model = TileRollout(model)
+    else:
+        rollout_model = model
     ctrl = GenericController(rollout_model, sampler, cbf, synchronize_timings=False)
     ctrl.reset(0)
     return ctrl
@@ -193,9 +203,10 @@ def _percentiles(ms):
 
 def bench(device: str, K: int, H: int, steps: int, warmup: int, idle: tuple[float, float]) -> list[dict]:
     model, source = neural_ode(device)
-    variants = {"ours": ours(model, device, K, H, cuda_graph=False)}
-    if device.startswith("cuda"):
-        variants["ours+cuda_graph"] = ours(model, device, K, H, cuda_graph=True)
+    variants = {"ours": ours(model, device, K, H)}
+    if device.startswith("cuda"):  # on the CPU the tile kernel runs on one thread: a test path there
+        variants["ours+cuda_graph"] = ours(model, device, K, H, rollout="cuda_graph")
+        variants["ours+tile"] = ours(model, device, K, H, rollout="tile")
     mppi = peer(model, device, K, H)
     cuda = device.startswith("cuda")
     x0 = torch.zeros(STATE_DIM, device=device)

@@ -13,6 +13,7 @@ Implements :class:`control.dynamics.DynamicsModel` on any device the module is m
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -32,6 +33,24 @@ def _software_version() -> str:
 def _same_release(a: str, b: str) -> bool:
     """Checkpoints are compatible within one major.minor release (patch releases keep the format)."""
     return a.split(".")[:2] == b.split(".")[:2]
+
+
+@dataclass(frozen=True)
+class FoldedMLP:
+    """A Neural ODE's vector field in folded form (:meth:`NeuralODE.folded_parameters`); row-vector layout."""
+
+    w_state: torch.Tensor
+    """First layer's state weights, normalisation folded in, shape (n, h1)."""
+    w_action: torch.Tensor
+    """First layer's input weights, normalisation folded in, shape (m, h1)."""
+    b_first: torch.Tensor
+    """First layer's bias with both input means folded in, shape (h1,)."""
+    hidden: tuple[tuple[torch.Tensor, torch.Tensor], ...]
+    """``(W, b)`` of each hidden-to-hidden layer, shapes (h_i, h_i+1) and (h_i+1,)."""
+    w_out: torch.Tensor
+    """Output weights scaled by ``dxdt_std``, shape (h_last, n)."""
+    b_out: torch.Tensor
+    """Output bias, ``dxdt`` de-normalisation folded in, shape (n,)."""
 
 
 class NeuralODE(nn.Module):
@@ -209,27 +228,46 @@ class NeuralODE(nn.Module):
         """The built-in RK4 on this class's own MLP vector field (a subclass may define another field)."""
         return self.solver == "rk4" and bool(self.hidden) and type(self).vector_field is NeuralODE.vector_field
 
-    def _rollout_folded(self, x: torch.Tensor, U: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
-        """RK4 rollout without autograd, the normalisation folded into the first and last layers.
+    def folded_parameters(self) -> FoldedMLP:
+        """The vector field's layers with the normalisation folded into the first and last ones.
 
-        The same function as :meth:`_step` repeated (equal up to float rounding), in fewer operations:
-        ``W1 [(x - mx) / sx, (u - mu) / su] + b1 = Wx' x + (Wu' u + b1')``, and the input's part
-        ``Wu' u + b1'`` is one matrix product for all H steps (u is held over each period, so the four RK4
-        stages share it); the output's ``dxdt_mean + dxdt_std * (.)`` is folded into the last layer; the
-        hidden activations are computed in place.
+        ``f(x, u) = tanh(... tanh(x Wx + u Wu + b1) W2 + b2 ...) W_out + b_out`` equals :meth:`vector_field`
+        (up to float rounding): ``W1 [(x - mx) / sx, (u - mu) / su] + b1 = x Wx + (u Wu + b1')`` and the
+        output's ``dxdt_mean + dxdt_std * (.)`` goes into the last layer. Used by the folded rollout and
+        by :class:`control.tile_rollout.TileRollout`.
+
+        Raises:
+            ValueError: for a model without hidden layers.
         """
+        if not self.hidden:
+            raise ValueError("folded_parameters needs at least one hidden layer")
         n = self.state_dim
         linear = [layer for layer in self.mlp if isinstance(layer, nn.Linear)]
         first, last = linear[0], linear[-1]
-        wx = (first.weight[:, :n] / self.x_std).T.contiguous()  # (n, h1)
-        wu = first.weight[:, n:] / self.u_std  # (h1, m)
-        b1 = first.bias - wu @ self.u_mean - (first.weight[:, :n] / self.x_std) @ self.x_mean
-        hidden = [(layer.weight.T, layer.bias) for layer in linear[1:-1]]
-        w_out = (last.weight * self.dxdt_std[:, None]).T.contiguous()
-        b_out = last.bias * self.dxdt_std + self.dxdt_mean
+        w_state = first.weight[:, :n] / self.x_std
+        w_action = first.weight[:, n:] / self.u_std
+        return FoldedMLP(
+            w_state=w_state.T.contiguous(),
+            w_action=w_action.T,  # a transposed view: the product the folded rollout has always taken
+            b_first=first.bias - w_action @ self.u_mean - w_state @ self.x_mean,
+            hidden=tuple((layer.weight.T, layer.bias) for layer in linear[1:-1]),
+            w_out=(last.weight * self.dxdt_std[:, None]).T.contiguous(),
+            b_out=last.bias * self.dxdt_std + self.dxdt_mean,
+        )
+
+    def _rollout_folded(self, x: torch.Tensor, U: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
+        """RK4 rollout without autograd on :meth:`folded_parameters`.
+
+        The same function as :meth:`_step` repeated (equal up to float rounding), in fewer operations: the
+        input's part of the first layer ``u Wu + b1'`` is one matrix product for all H steps (u is held
+        over each period, so the four RK4 stages share it); the hidden activations are computed in place.
+        """
+        folded = self.folded_parameters()
+        wx, hidden, w_out, b_out = folded.w_state, folded.hidden, folded.w_out, folded.b_out
+        n = self.state_dim
         K, H, m = U.shape
         # (H, K, h1): the input's part of the first layer, per step
-        drive = torch.addmm(b1, U.transpose(0, 1).reshape(H * K, m), wu.T).reshape(H, K, -1)
+        drive = torch.addmm(folded.b_first, U.transpose(0, 1).reshape(H * K, m), folded.w_action).reshape(H, K, -1)
 
         def field(z: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
             a = torch.addmm(c, z, wx).tanh_()
