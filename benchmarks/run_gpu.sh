@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Runs every benchmark and the CUDA tests on cuda:0, writing logs and JSON lines into OUTDIR
 # (benchmarks first: each has its own time limit, and the whole fits a 10-minute slot).
-#   usage: bash benchmarks/run_gpu.sh OUTDIR [rod|others|tests|all]   (default all)
+#   usage: bash benchmarks/run_gpu.sh OUTDIR [rod|others|tests|all|quick]   (default all)
+# quick: the rod at 1024-65536 worlds, the rollout and controller latencies, the arm, controller and
+# tile-rollout CUDA tests (about 6 minutes).
 set -uo pipefail
-out=${1:?usage: run_gpu.sh OUTDIR [rod|others|tests|all]}
+out=${1:?usage: run_gpu.sh OUTDIR [rod|others|tests|all|quick]}
 part=${2:-all}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
@@ -15,13 +17,31 @@ for m in softsim.arm.kernels softsim.fish.kernels softsim.cockroach.kernels; do
   python -c "import importlib, warp as wp; wp.config.quiet = True; wp.init(); \
 wp.compile_aot_module(importlib.import_module('$m'), device='cuda:0')" >"$out/compile_${m//./_}.log" 2>&1 &
 done
+# the tile-rollout kernels the rollout and controller benchmarks use (cuBLASDx builds take a while)
+python -c "import torch; from control.node import NeuralODE; from control.tile_rollout import TileRollout; \
+m = NeuralODE(10, 4, dt=1 / 32).cuda().eval(); x, u = torch.zeros(8, 10).cuda(), torch.zeros(8, 2, 4).cuda(); \
+[TileRollout(m, samples_per_block=r, block_dim=b, mathdx=g).rollout(x, u) for r, b, g in \
+ ((8, 64, True), (16, 128, True), (8, 64, False))]; torch.cuda.synchronize()" >"$out/compile_tile.log" 2>&1 &
+if [[ $part == quick ]]; then
+  timeout 80 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.3 --worlds 1024,4096,16384,65536 \
+    2>&1 | tee "$out/rod_gpu.jsonl"
+  timeout 150 python -m pytest -m gpu -q --durations=8 tests/softsim/test_arm_gpu.py tests/control/test_controller.py \
+    tests/control/test_tile_rollout.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 30
+  wait
+  timeout 90 python benchmarks/node_rollout.py --device cuda:0 --K 256 1024 4096 --repeats 30 \
+    --tile 8x64 16x128 8x64:scalar 2>&1 | tee "$out/node_rollout_gpu.jsonl"
+  timeout 120 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 2>&1 \
+    | tee "$out/controller_gpu.jsonl"
+fi
 if [[ $part == rod || $part == all ]]; then
   timeout 90 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.2 2>&1 | tee "$out/rod_gpu.jsonl"
 fi
 if [[ $part == others || $part == all ]]; then
-  timeout 80 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 2>&1 \
-    | tee "$out/controller_gpu.jsonl"
   wait  # the kernel modules are compiled
+  timeout 90 python benchmarks/node_rollout.py --device cuda:0 --K 256 1024 4096 --repeats 30 \
+    --tile 8x64 16x128 8x64:scalar 2>&1 | tee "$out/node_rollout_gpu.jsonl"
+  timeout 120 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 2>&1 \
+    | tee "$out/controller_gpu.jsonl"
   timeout 50 python benchmarks/fish_cockroach_throughput.py --device cuda:0 --seconds 0.2 2>&1 \
     | tee "$out/fish_cockroach_gpu.jsonl"
 fi
@@ -29,5 +49,5 @@ if [[ $part == tests || $part == all ]]; then
   wait
   timeout 120 python -m pytest -m gpu -q --durations=8 tests/softsim/test_arm_gpu.py tests/softsim/test_fish.py \
     tests/softsim/test_cockroach.py tests/control/test_node.py tests/control/test_training.py \
-    tests/control/test_controller.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 30
+    tests/control/test_controller.py tests/control/test_tile_rollout.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 30
 fi
