@@ -94,11 +94,12 @@ class _LocalRK4MLP(torch.nn.Module):
         return torch.stack(out, 1)
 
 
-def ours(model, device, K, H, *, rollout: str = "torch"):
+def ours(model, device, K, H, *, rollout: str = "torch", graph_period: bool = False):
     """GenericController = SBMPC + adaptive CBF (box on every state, a sphere on the tip) + mapping.
 
     ``rollout``: ``"torch"`` (the model's own rollout), ``"cuda_graph"`` (it, replayed as one CUDA graph)
-    or ``"tile"`` (:class:`control.tile_rollout.TileRollout`, one fused kernel).
+    or ``"tile"`` (:class:`control.tile_rollout.TileRollout`, one fused kernel); ``graph_period``: the
+    whole period replayed as one CUDA graph (``GenericController(cuda_graph=True)``).
     """
     ref = torch.full((STATE_DIM,), 0.5)
     cost = QuadraticCost(state_weight=1.0, action_weight=0.01, reference=ref.numpy())
@@ -123,7 +124,7 @@ def ours(model, device, K, H, *, rollout: str = "torch"):
         rollout_model = TileRollout(model)
     else:
         rollout_model = model
-    ctrl = GenericController(rollout_model, sampler, cbf, synchronize_timings=False)
+    ctrl = GenericController(rollout_model, sampler, cbf, synchronize_timings=False, cuda_graph=graph_period)
     ctrl.reset(0)
     return ctrl
 
@@ -207,6 +208,8 @@ def bench(device: str, K: int, H: int, steps: int, warmup: int, idle: tuple[floa
     if device.startswith("cuda"):  # on the CPU the tile kernel runs on one thread: a test path there
         variants["ours+cuda_graph"] = ours(model, device, K, H, rollout="cuda_graph")
         variants["ours+tile"] = ours(model, device, K, H, rollout="tile")
+        variants["ours+graph"] = ours(model, device, K, H, graph_period=True)
+        variants["ours+tile+graph"] = ours(model, device, K, H, rollout="tile", graph_period=True)
     mppi = peer(model, device, K, H)
     cuda = device.startswith("cuda")
     x0 = torch.zeros(STATE_DIM, device=device)
@@ -243,8 +246,8 @@ def bench(device: str, K: int, H: int, steps: int, warmup: int, idle: tuple[floa
     rows = []
     for name in variants:
         med, p90 = _percentiles(times[name])
-        stage_med = {
-            f: round(statistics.median(getattr(s, f) for s in stages[name]), 3)
+        stage_med = {  # None for the stages a replayed period does not time one by one
+            f: _median_or_none([getattr(s, f) for s in stages[name]])
             for f in ("sample_ms", "rollout_ms", "cost_ms", "filter_ms", "mapping_ms", "update_ms")
         }
         rows.append(
@@ -278,6 +281,11 @@ def bench(device: str, K: int, H: int, steps: int, warmup: int, idle: tuple[floa
             }
         )
     return rows
+
+
+def _median_or_none(values) -> float | None:
+    med = statistics.median(values)
+    return None if med != med else round(med, 3)
 
 
 def _version(dist: str) -> str | None:

@@ -8,8 +8,10 @@ Every call returns the action and a :class:`StepRecord` with the decision and pe
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -87,9 +89,15 @@ class GenericController:
         synchronize_timings: on CUDA, synchronise at each stage boundary so the timings are the stages'
             own (costs a few microseconds per stage).
         mean_from_admissible: let only admissible candidates move the sampler mean when there are any.
+        cuda_graph: on CUDA, capture one period's device work (sample, rollout, cost, filter, mapping,
+            update, the read-back's gather) as a CUDA graph and replay it each period
+            (docs/controller.md, "One period as a CUDA graph"). Needs an :class:`~control.sbmpc.SBMPC`-like
+            sampler with ``update_deferred``, its ``generator`` and the default optimum, and a filter with
+            ``decide`` (or none).
 
     Raises:
-        ValueError: if the model, sampler and filter disagree on dimensions or horizon.
+        ValueError: if the model, sampler and filter disagree on dimensions or horizon, or ``cuda_graph`` is
+            asked for where it cannot run.
     """
 
     def __init__(
@@ -101,6 +109,7 @@ class GenericController:
         *,
         synchronize_timings: bool = True,
         mean_from_admissible: bool = True,
+        cuda_graph: bool = False,
     ):
         for attr in ("state_dim", "action_dim", "rollout"):
             if not hasattr(model, attr):
@@ -119,6 +128,10 @@ class GenericController:
         self.synchronize_timings = bool(synchronize_timings)
         self.mean_from_admissible = bool(mean_from_admissible)
         self._cuda = torch.device(sampler.device).type == "cuda"
+        self.cuda_graph = bool(cuda_graph)
+        if self.cuda_graph:
+            _check_capturable(self)
+        self._graphs: dict | None = {} if self.cuda_graph else None
         self.reset(None)
 
     def reset(self, seed: int | None, *, initial_action=None) -> None:
@@ -134,6 +147,8 @@ class GenericController:
         self.step_index = 0
         self.predicted_next: torch.Tensor | None = None
         """The chosen candidate's prediction of the next observed state, shape (n,)."""
+        if self._graphs is not None:
+            self._graphs.clear()  # settings may change between episodes: each one captures afresh
 
     def _state(self, obs_state) -> torch.Tensor:
         """The observed state as a CPU tensor of the sampler's dtype, checked (no device round trip)."""
@@ -170,50 +185,118 @@ class GenericController:
         """
         t_start = time.perf_counter()
         x_host = self._state(obs_state)
-        sampler, K = self.sampler, self.sampler.samples
         prediction_error = math.nan
         if self.predicted_next is not None:  # both on the host: nothing waits for the device
             if self.safety_filter is not None:
                 prediction_error = float(self.safety_filter.update(x_host, self.predicted_next))
             else:
                 prediction_error = float((x_host - self.predicted_next).norm())
-        x0 = x_host.to(sampler.device)
 
-        # Everything from here to the one read-back below is enqueued on the device without waiting for
-        # it, so on CUDA the host prepares the cost, filter and update while the rollout runs.
-        t, _ = self._mark(t_start)
+        if self._graphs is not None and self._replayable():
+            period, t = self._replay(x_host), time.perf_counter()
+            stages = dict.fromkeys(("sample_ms", "rollout_ms", "cost_ms", "filter_ms", "mapping_ms"), math.nan)
+            stages["update_ms"] = (t - t_start) * 1e3  # the replay and the read-back, as one
+        else:
+            # Everything from here to the one read-back is enqueued on the device without waiting for it,
+            # so on CUDA the host prepares the cost, filter and update while the rollout runs.
+            x0 = x_host.to(self.sampler.device)
+            stages = {}
+            t_mark = [self._mark(t_start)[0]]
+
+            def mark(name: str) -> None:
+                t_mark[0], stages[name] = self._mark(t_mark[0])
+
+            period = self._enqueue(x0, self.step_index, None, mark)
+            period.host = period.host.cpu().numpy()
+            t, stages["update_ms"] = self._mark(t_mark[0])
+        return self._finish(period, prediction_error, stages, t_start, t)
+
+    # ------------------------------------------------------------------------------- CUDA graph replay
+    def _graph_key(self) -> tuple:
+        """What a captured period depends on beyond its buffers: the sampler's branch on a first input
+        without a rate-limit reference, and the model's parameters (captured as they were)."""
+        return (getattr(self.sampler, "previous_action", None) is None, _parameter_versions(self.model))
+
+    def _replayable(self) -> bool:
+        """Whether this period replays a graph; the first period of each key runs eagerly (it warms up
+        every lazy allocation and cache, which a capture must not make) and marks the key for capture."""
+        key = self._graph_key()
+        if key in self._graphs:
+            return True
+        if any(k[1] != key[1] for k in self._graphs):
+            self._graphs.clear()  # the model changed: the old captures hold its old parameters
+        self._graphs[key] = None
+        return False
+
+    def _replay(self, x_host: torch.Tensor) -> _Period:
+        key = self._graph_key()
+        captured = self._graphs[key]
+        if captured is None:
+            captured = self._graphs[key] = self._capture()
+        captured.x0.copy_(x_host)
+        captured.step.fill_(self.step_index)
+        if captured.mismatch is not None:
+            captured.mismatch.fill_(float(self.safety_filter.mismatch))
+        captured.graph.replay()
+        period = captured.period
+        return _Period(pending=period.pending, undo=period.undo, host=period.host.cpu().numpy(), sizes=period.sizes)
+
+    def _capture(self) -> _Captured:
+        sampler, device = self.sampler, torch.device(self.sampler.device)
+        x0 = torch.zeros(self.model.state_dim, dtype=sampler.dtype, device=device)
+        step = torch.zeros((), dtype=torch.long, device=device)
+        takes_mismatch = (
+            self.safety_filter is not None and "mismatch" in inspect.signature(self.safety_filter.decide).parameters
+        )
+        mismatch = torch.zeros((), dtype=sampler.dtype, device=device) if takes_mismatch else None
+        graph = torch.cuda.CUDAGraph()
+        graph.register_generator_state(sampler.generator)
+        torch.cuda.synchronize(device)
+        with torch.cuda.graph(graph):
+            period = self._enqueue(x0, step, mismatch, lambda _stage: None)
+        return _Captured(graph=graph, x0=x0, step=step, mismatch=mismatch, period=period)
+
+    # ------------------------------------------------------------------------------------------ one period
+    def _enqueue(self, x0: torch.Tensor, step, mismatch, mark) -> _Period:
+        """Queue one period's device work (sample .. update) and the tensor of its one read-back.
+
+        ``step`` and ``mismatch`` are an int and ``None`` when run eagerly, 0-d device tensors when captured
+        into a CUDA graph; ``mark(stage)`` closes the timing of each stage.
+        """
+        sampler, K = self.sampler, self.sampler.samples
         samples = sampler.sample()
         U = samples.actions
-        t, sample_ms = self._mark(t)
+        mark("sample_ms")
 
         X = self.model.rollout(x0.expand(K, -1), U)
         expected = (K, sampler.horizon, self.model.state_dim)
         if tuple(X.shape) != expected:
             raise ValueError(f"model.rollout returned shape {tuple(X.shape)}, expected {expected}")
-        t, rollout_ms = self._mark(t)
+        mark("rollout_ms")
 
         costs = sampler.evaluate(X, U)
         if getattr(sampler, "optimum", SBMPC.optimum) is SBMPC.optimum:
             opt = torch.argmin(costs)  # SBMPC.optimum without the host round trip
         else:  # a sampler's own choice of optimum is honoured, at the cost of a round trip
             opt = torch.tensor(int(sampler.optimum(costs)), device=costs.device)
-        t, cost_ms = self._mark(t)
+        mark("cost_ms")
 
         decide = self.safety_filter.decide if _prefers(self.safety_filter, "decide", "filter") else None
         if self.safety_filter is None:
             pending = PendingDecision(opt, None, opt.to(torch.float64).reshape(1), _unfiltered)
         elif decide is not None:
-            pending = decide(x0, X, U, opt, step=self.step_index)
+            extra = {} if mismatch is None else {"mismatch": mismatch}
+            pending = decide(x0, X, U, opt, step=step, **extra)
         else:  # a filter with only ``filter``: decided on the host
-            decided = self.safety_filter.filter(x0, X, U, int(opt), step=self.step_index)
+            decided = self.safety_filter.filter(x0, X, U, int(opt), step=step)
             index = torch.tensor(decided.index, device=X.device)
             pending = PendingDecision(index, decided.admissible, index.to(torch.float64).reshape(1), lambda _v: decided)
-        t, filter_ms = self._mark(t)
+        mark("filter_ms")
 
         self.mapping.bind(X, U)
         u = self.mapping.first_input_at(pending.index)
         predicted = select(X, pending.index)[0]
-        t, mapping_ms = self._mark(t)
+        mark("mapping_ms")
 
         admissible = pending.admissible if self.mean_from_admissible else None
         if _prefers(sampler, "update_deferred", "update"):
@@ -221,30 +304,29 @@ class GenericController:
         else:
             sampler.update(samples, costs, admissible=admissible, applied_action=u)
             finite, undo = torch.ones((), dtype=torch.bool, device=X.device), None
-        m, n, r = u.numel(), predicted.numel(), pending.readback.numel()
-        host = (
-            torch.cat(
-                [
-                    pending.readback,
-                    torch.stack([opt, finite, samples.clipped.sum(), samples.rate_limited.sum()]).to(torch.float64),
-                    torch.stack([select(costs, pending.index), select(costs, opt)]).to(torch.float64),
-                    u.to(torch.float64),
-                    predicted.to(torch.float64),
-                ]
-            )
-            .cpu()
-            .numpy()
+        host = torch.cat(
+            [
+                pending.readback,
+                torch.stack([opt, finite, samples.clipped.sum(), samples.rate_limited.sum()]).to(torch.float64),
+                torch.stack([select(costs, pending.index), select(costs, opt)]).to(torch.float64),
+                u.to(torch.float64),
+                predicted.to(torch.float64),
+            ]
         )
+        return _Period(pending=pending, undo=undo, host=host, sizes=(pending.readback.numel(), u.numel()))
+
+    def _finish(self, period: _Period, prediction_error: float, stages: dict, t_start: float, t_end: float):
+        """Decode the period's read-back (``period.host``, on the host now) into the action and the record."""
+        host, (r, m) = period.host, period.sizes
+        n = self.model.state_dim
         opt_index, ok, clipped_count, rate_limited_count = (int(v) for v in host[r : r + 4])
         if not ok:
-            undo()
+            period.undo()
             raise ValueError(NO_FINITE_COST)
-        decision = pending.finish(host[:r])
+        decision = period.pending.finish(host[:r])
         cost, optimum_cost = float(host[r + 4]), float(host[r + 5])
         action = host[r + 6 : r + 6 + m].copy()
-        self.predicted_next = torch.as_tensor(host[r + 6 + m : r + 6 + m + n]).to(sampler.dtype)
-        t_end, update_ms = self._mark(t)
-
+        self.predicted_next = torch.as_tensor(host[r + 6 + m : r + 6 + m + n]).to(self.sampler.dtype)
         record = StepRecord(
             step=self.step_index,
             chosen_index=decision.index,
@@ -258,19 +340,63 @@ class GenericController:
             prediction_error=prediction_error,
             clipped_count=clipped_count,
             rate_limited_count=rate_limited_count,
-            timings=StepTimings(
-                sample_ms=sample_ms,
-                rollout_ms=rollout_ms,
-                cost_ms=cost_ms,
-                filter_ms=filter_ms,
-                mapping_ms=mapping_ms,
-                update_ms=update_ms,
-                total_ms=(t_end - t_start) * 1e3,
-            ),
+            timings=StepTimings(**stages, total_ms=(t_end - t_start) * 1e3),
             intervention=decision.intervention,
         )
         self.step_index += 1
         return action, record
+
+
+@dataclass
+class _Period:
+    """One period's queued device work: the filter's pending choice, the sampler's undo and the read-back."""
+
+    pending: PendingDecision
+    undo: Callable[[], None] | None
+    host: torch.Tensor | np.ndarray
+    """The read-back tensor on the device; its host copy once read."""
+    sizes: tuple[int, int]
+    """``(len(pending.readback), m)``: where the fields of :attr:`host` start."""
+
+
+@dataclass
+class _Captured:
+    """One captured period: the graph, the buffers it reads (state, step, mismatch) and what it writes."""
+
+    graph: torch.cuda.CUDAGraph
+    x0: torch.Tensor
+    step: torch.Tensor
+    mismatch: torch.Tensor | None
+    period: _Period
+
+
+def _check_capturable(ctrl: GenericController) -> None:
+    """Refuse ``cuda_graph=True`` where a captured period could not stand for the eager one."""
+    sampler, flt = ctrl.sampler, ctrl.safety_filter
+    problems = []
+    if not ctrl._cuda:
+        problems.append(f"the sampler is on {sampler.device}, not a CUDA device")
+    if not hasattr(torch.cuda.CUDAGraph, "register_generator_state"):
+        problems.append(f"torch {torch.__version__} cannot replay a graph with its own generator")
+    if not isinstance(getattr(sampler, "generator", None), torch.Generator):
+        problems.append("the sampler has no torch.Generator 'generator'")
+    if not _prefers(sampler, "update_deferred", "update"):
+        problems.append("the sampler has no update_deferred (its update reads values back)")
+    if getattr(sampler, "optimum", SBMPC.optimum) is not SBMPC.optimum:
+        problems.append("the sampler's own optimum() is decided on the host")
+    if flt is not None and not _prefers(flt, "decide", "filter"):
+        problems.append("the safety filter has no decide (its filter reads values back)")
+    if problems:
+        raise ValueError("cuda_graph=True cannot run here: " + "; ".join(problems))
+
+
+def _parameter_versions(model) -> tuple:
+    """In-place version counters of a model's parameters and buffers (through wrappers with ``.model``)."""
+    while not isinstance(model, torch.nn.Module) and hasattr(model, "model"):
+        model = model.model
+    if not isinstance(model, torch.nn.Module):
+        return ()
+    return tuple((id(t), t._version) for t in (*model.parameters(), *model.buffers()))
 
 
 def _prefers(obj, deferred: str, plain: str) -> bool:

@@ -562,11 +562,15 @@ class AdaptiveCBF:
             self._cache[key] = torch.as_tensor(value, dtype=like.dtype, device=like.device)
         return self._cache[key]
 
-    def margin(self, like: torch.Tensor | None = None) -> torch.Tensor:
-        """``L_h (eps_j + c_j delta_hat)`` for ``j = 1..H``, shape (H,)."""
+    def margin(self, like: torch.Tensor | None = None, mismatch: torch.Tensor | None = None) -> torch.Tensor:
+        """``L_h (eps_j + c_j delta_hat)`` for ``j = 1..H``, shape (H,).
+
+        ``mismatch``: ``delta_hat`` as a 0-d tensor of ``like``'s dtype and device (read when the work
+        runs, as a replayed CUDA graph needs); default :attr:`mismatch`.
+        """
         like = torch.empty(0, dtype=torch.float64) if like is None else like
         eps, growth = self._t("eps", self.eps, like), self._t("growth", self._growth, like)
-        return self.lipschitz * (eps + growth * self.mismatch)
+        return self.lipschitz * (eps + growth * (self.mismatch if mismatch is None else mismatch))
 
     def _check(self, x0, X, U):
         if X.ndim != 3 or X.shape[1] != self.horizon:
@@ -577,14 +581,15 @@ class AdaptiveCBF:
             raise ValueError(f"inputs must have shape ({X.shape[0]}, {self.horizon}, m), got {tuple(U.shape)}")
 
     @torch.inference_mode()
-    def evaluate(self, x0: torch.Tensor, X: torch.Tensor, U: torch.Tensor | None = None, *, step: int = 0):
+    def evaluate(self, x0: torch.Tensor, X: torch.Tensor, U: torch.Tensor | None = None, *, step=0, mismatch=None):
         """Barrier values and slacks of every candidate.
 
         Args:
             x0: ``(n,)`` observed state at period ``step``.
             X: ``(K, H, n)`` predictions for periods ``step + 1 .. step + H``.
             U: ``(K, H, m)`` inputs (needed only with an ``input_set``).
-            step: control-period index of ``x0``.
+            step: control-period index of ``x0`` (an int, or a 0-d integer tensor on ``X``'s device).
+            mismatch: optional 0-d tensor standing for :attr:`mismatch` (see :meth:`margin`).
 
         Returns:
             ``(h0, hX, slack, admissible)``: ``h(x_0)`` (0-d), ``h(x_j)`` (K, H), ``s_j`` (K, H) and the
@@ -594,7 +599,8 @@ class AdaptiveCBF:
         steps = step + 1 + torch.arange(self.horizon, device=X.device)
         h0 = self.safe_set.h(x0, step=step)
         hX = self.safe_set.h(X, step=steps)
-        slack = hX - (self.margin(X) + self._t("decay", self._decay, X) * h0)  # (H,) first, then one (K, H) op
+        decay = self._t("decay", self._decay, X)
+        slack = hX - (self.margin(X, mismatch) + decay * h0)  # (H,) first, then one (K, H) op
         admissible = (slack >= 0).all(-1)  # NaN compares false
         if self.input_set is not None:
             if U is None:
@@ -620,13 +626,17 @@ class AdaptiveCBF:
         return self.decide(x0, X, U, optimum_index, step=step).resolve()
 
     @torch.inference_mode()
-    def decide(self, x0, X, U, optimum_index, *, step: int = 0) -> PendingDecision:
+    def decide(self, x0, X, U, optimum_index, *, step=0, mismatch=None) -> PendingDecision:
         """:meth:`filter` without a host round trip: the choice as device tensors, resolved later.
 
         Args:
             x0, X, U, step: as for :meth:`filter`.
             optimum_index: ``argmin J`` as an int or a 0-d integer tensor (on ``X``'s device, so that nothing
                 waits for the rollout).
+            mismatch: optional 0-d tensor standing for :attr:`mismatch` (see :meth:`margin`). With it, and
+                with ``step`` a tensor, nothing of this period is fixed on the host: the work can be
+                captured once and replayed (``GenericController(cuda_graph=True)``). The intervention
+                record takes :attr:`mismatch` as it is when ``finish`` runs.
 
         Returns:
             :class:`PendingDecision`; ``finish(readback on the host)`` gives what :meth:`filter` returns and
@@ -636,7 +646,7 @@ class AdaptiveCBF:
         if not isinstance(optimum_index, torch.Tensor) and not 0 <= int(optimum_index) < K:
             raise ValueError(f"optimum_index must be in [0, {K}), got {optimum_index}")
         opt = torch.as_tensor(optimum_index, device=X.device).long().reshape(())
-        h0, hX, slack, adm = self.evaluate(x0, X, U, step=step)
+        h0, hX, slack, adm = self.evaluate(x0, X, U, step=step, mismatch=mismatch)
         min_h = torch.nan_to_num(hX.amin(-1), nan=-math.inf)
         optimum_ok, any_ok = select(adm, opt), adm.any()
         diff = X - select(X, opt)
@@ -651,6 +661,11 @@ class AdaptiveCBF:
             least_unsafe = torch.argmax(min_h)
         idx = torch.where(optimum_ok, opt, torch.where(any_ok, nearest, least_unsafe))
         fallback = ~any_ok
+        # the step is read back too, so a replayed period logs its own (a fill, not a host-to-device copy)
+        if isinstance(step, torch.Tensor):
+            step_value = step
+        else:
+            step_value = torch.full((), float(step), dtype=torch.float64, device=X.device)
         readback = torch.stack(
             [
                 v.to(torch.float64)
@@ -664,17 +679,17 @@ class AdaptiveCBF:
                     select(min_h, idx),
                     select(dist2, idx).sqrt(),
                     h0,
+                    step_value,
                 )
             ]
         )
-        mismatch = float(self.mismatch)
 
         def finish(values) -> FilterDecision:
             i, o, fb = int(values[0]), int(values[1]), bool(values[2])
             record = None
             if i != o or fb:
                 record = Intervention(
-                    step=int(step),
+                    step=int(values[9]),
                     optimum_index=o,
                     chosen_index=i,
                     fallback=fb,
@@ -683,7 +698,7 @@ class AdaptiveCBF:
                     optimum_min_h=float(values[5]),
                     chosen_min_h=float(values[6]),
                     distance=float(values[7]),
-                    mismatch=mismatch,
+                    mismatch=float(self.mismatch),
                 )
                 self.interventions.append(record)
             return FilterDecision(

@@ -123,8 +123,13 @@ class QuadraticCost:
             raise ValueError(f"reference must have shape ({self.state_dim},) or (H, {self.state_dim}), got {ref.shape}")
         if not np.isfinite(ref).all():
             raise ValueError("reference must be finite")
+        same_shape = getattr(self, "_ref", None) is not None and self._ref.shape == ref.shape
         self._ref = ref
-        self._cache = {}
+        if same_shape:  # in place: a controller replaying its period as a CUDA graph reads it there
+            for _q, _qf, _w, r in self._cache.values():
+                r.copy_(torch.as_tensor(ref, dtype=r.dtype))
+        else:
+            self._cache = {}
 
     def _tensors(self, like: torch.Tensor):
         key = (like.device, like.dtype)
@@ -433,16 +438,31 @@ class SBMPC:
         """
         if seed is not None:
             self.generator.manual_seed(int(seed))
-        self.mean = self._initial_mean.clone()
-        """The warm-started mean sequence [action units], shape (H, m) (categorical columns hold the mode)."""
-        self.probabilities = [
-            torch.full((self.horizon, v.numel()), 1.0 / v.numel(), dtype=self.dtype, device=self.device)
-            for v in self._values
-        ]
-        """Per categorical component, per-step probabilities of its values, shape (H, len(values))."""
+        # The mean, the probabilities and the previous action keep their storage from one episode to the
+        # next (written in place): a controller that replays its period as a CUDA graph reads them there.
+        if getattr(self, "mean", None) is None:
+            self.mean = self._initial_mean.clone()
+            """The warm-started mean sequence [action units], shape (H, m) (categorical columns hold the mode)."""
+            self.probabilities = [
+                torch.empty((self.horizon, v.numel()), dtype=self.dtype, device=self.device) for v in self._values
+            ]
+            """Per categorical component, per-step probabilities of its values, shape (H, len(values))."""
+            self._previous = torch.zeros(self.action_dim, dtype=self.dtype, device=self.device)
+        self.mean.copy_(self._initial_mean)
+        for p, v in zip(self.probabilities, self._values, strict=True):
+            p.fill_(1.0 / v.numel())
         self._refresh_mode()
-        self.previous_action = None if initial_action is None else self._check_action(initial_action)
+        self._set_previous(None if initial_action is None else self._check_action(initial_action))
         self.last_weights = None
+
+    def _set_previous(self, action: torch.Tensor | None) -> None:
+        """Set :attr:`previous_action` (``None``, or copied into its one buffer)."""
+        if action is None:
+            self.previous_action = None
+            """The input applied in the last period, shape (m,), the rate limits' reference (or ``None``)."""
+        else:
+            self._previous.copy_(action.reshape(-1))
+            self.previous_action = self._previous
 
     def _check_action(self, action) -> torch.Tensor:
         a = torch.as_tensor(action, dtype=self.dtype, device=self.device).reshape(-1)
@@ -596,7 +616,7 @@ class SBMPC:
         w = self.weights(samples, costs, admissible)
         self._move_mean(samples, w)
         if applied_action is not None:
-            self.previous_action = self._check_action(applied_action)
+            self._set_previous(self._check_action(applied_action))
         self.last_weights = w
         return w
 
@@ -612,18 +632,19 @@ class SBMPC:
         Returns:
             ``(weights (K,), finite (0-d bool tensor), undo)``.
         """
-        saved = (self.mean.clone(), [p.clone() for p in self.probabilities], self.previous_action)
+        previous = None if self.previous_action is None else self.previous_action.clone()
+        saved = (self.mean.clone(), [p.clone() for p in self.probabilities], previous)
         w, finite = self._weights(samples, costs, admissible)
         self._move_mean(samples, w)
         if applied_action is not None:
-            self.previous_action = applied_action.reshape(-1).to(self.dtype).clone()
+            self._set_previous(applied_action.to(self.dtype))
         self.last_weights = w
 
         def undo() -> None:
             self.mean.copy_(saved[0])
             for p, q in zip(self.probabilities, saved[1], strict=True):
                 p.copy_(q)
-            self.previous_action = saved[2]
+            self._set_previous(saved[2])
             self.last_weights = None
 
         return w, finite, undo

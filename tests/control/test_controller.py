@@ -19,7 +19,7 @@ DT = 0.1  # control period [s]
 H = 15
 
 
-def _controller(*, seed=0, eps=None, safety=True, samples=128, device="cpu", sampler_class=SBMPC):
+def _controller(*, seed=0, eps=None, safety=True, samples=128, device="cpu", sampler_class=SBMPC, **options):
     """Double integrator from the origin to a goal behind a circular obstacle of radius 0.2 m."""
     model = LinearModel.double_integrator(2, dt=DT, device=device)
     cost = QuadraticCost(
@@ -41,7 +41,7 @@ def _controller(*, seed=0, eps=None, safety=True, samples=128, device="cpu", sam
     )
     safe = OutsideCircles([[0.5, 0.5]], 0.2, indices=(0, 1))
     cbf = AdaptiveCBF(safe, gamma=0.3, eps=np.zeros(H) if eps is None else eps)
-    return model, safe, GenericController(model, sampler, cbf if safety else PassThroughFilter(safe))
+    return model, safe, GenericController(model, sampler, cbf if safety else PassThroughFilter(safe), **options)
 
 
 def _run(controller, model, steps, x0=None):
@@ -288,6 +288,71 @@ def test_cuda_graph_rollout_matches_eager_and_the_controller_runs_on_cuda():
     ctrl.reset(1)
     _, records, path = _run(ctrl, model, 60)
     assert safe.h(torch.tensor(path[:, :2])).min() >= 0.0
+
+
+def test_the_captured_form_of_a_period_computes_what_the_eager_one_does():
+    """What cuda_graph=True captures, the period with its step and the filter's mismatch as tensors (read
+    when the work runs), gives the eager period's read-back bit for bit (checked here on the CPU)."""
+    _, _, eager = _controller(seed=2, eps=np.full(H, 0.04))
+    _, _, captured = _controller(seed=2, eps=np.full(H, 0.04))
+    eager.reset(3)
+    captured.reset(3)
+    kinds = set()
+    for k in range(12):
+        # at rest at the start, or moving nearer and nearer the obstacle: kept, replaced and fallback periods
+        x0 = torch.tensor([0.0] * 4 if k % 2 else [0.03 * k, 0.035 * k, 0.4, 0.2], dtype=eager.sampler.dtype)
+        mismatch = 0.002 * k
+        eager.safety_filter.mismatch = captured.safety_filter.mismatch = mismatch
+        a = eager._enqueue(x0, k, None, lambda _stage: None)
+        b = captured._enqueue(x0, torch.tensor(k), torch.tensor(mismatch, dtype=x0.dtype), lambda _stage: None)
+        torch.testing.assert_close(b.host, a.host, rtol=0, atol=0)
+        decision = b.pending.finish(b.host.numpy()[: b.sizes[0]])
+        expected = a.pending.finish(a.host.numpy()[: a.sizes[0]])
+        assert dataclasses.replace(decision, admissible=None) == dataclasses.replace(expected, admissible=None)
+        torch.testing.assert_close(decision.admissible, expected.admissible, rtol=0, atol=0)
+        kinds.add("fallback" if decision.fallback else "intervened" if decision.intervened else "kept")
+    assert {"fallback", "intervened"} <= kinds
+    assert [r.step for r in captured.safety_filter.interventions] == [r.step for r in eager.safety_filter.interventions]
+
+
+def test_cuda_graph_is_refused_where_it_cannot_run():
+    with pytest.raises(ValueError, match="not a CUDA device"):
+        _controller(cuda_graph=True)
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("safety", [True, False])
+@pytest.mark.parametrize("eps", [0.0, 0.04])
+def test_a_period_replayed_as_a_cuda_graph_decides_as_the_eager_one(eps, safety):
+    """cuda_graph=True replays one captured period (the generator registered with the graph, the state,
+    step and mismatch copied in): on the same seed and the same observations it applies the inputs the
+    eager controller applies, logs the same interventions (step and mismatch included), and a reset
+    replays the episode."""
+    model, _, eager = _controller(seed=2, eps=np.full(H, eps), device="cuda", safety=safety)
+    _, _, graphed = _controller(seed=2, eps=np.full(H, eps), device="cuda", safety=safety, cuda_graph=True)
+    A, B = np.asarray(model.A.cpu()), np.asarray(model.B.cpu())
+
+    def episode(steps=40):
+        for c in (eager, graphed):
+            c.reset(3)
+        x, out = np.zeros(4), []
+        for _ in range(steps):
+            u, rec = eager.step(x)
+            u_graph, rec_graph = graphed.step(x)
+            np.testing.assert_array_equal(u_graph, u)
+            assert dataclasses.replace(rec_graph, timings=None) == dataclasses.replace(rec, timings=None)
+            out.append(u)
+            x = A @ x + B @ u
+        return np.array(out), rec_graph
+
+    first, last = episode()
+    assert math.isnan(last.timings.rollout_ms) and last.timings.update_ms > 0  # a replayed period
+    assert any(v is not None for v in graphed._graphs.values())
+    if safety:
+        assert graphed.safety_filter.interventions == eager.safety_filter.interventions
+        assert len(eager.safety_filter.interventions) > 0
+    torch.testing.assert_close(graphed.sampler.mean, eager.sampler.mean, rtol=0, atol=0)
+    np.testing.assert_array_equal(episode()[0], first)
 
 
 def test_a_samplers_own_optimum_is_honoured():
