@@ -221,6 +221,22 @@ def bench(device: str, K: int, H: int, steps: int, warmup: int, idle: tuple[floa
         with torch.inference_mode():
             return model.step(x[None], torch.as_tensor(u, dtype=x.dtype, device=device)[None])[0]
 
+    failed = []
+    for name, ctrl in list(variants.items())[1:]:  # a variant that cannot run here is reported, not fatal
+        try:
+            ctrl.step(x0)
+            ctrl.reset(0)
+        except Exception as error:  # noqa: BLE001 (kernel builds and graph captures can fail per card)
+            del variants[name], states[name], times[name], stages[name]
+            failed.append(
+                {
+                    "benchmark": "controller_latency",
+                    "device": device,
+                    "variant": name,
+                    "K": K,
+                    "error": f"{type(error).__name__}: {error}"[:500],
+                }
+            )
     waited_s, others_before = wait_for_idle(*idle)
     with _CpuShare() as load:
         for i in range(warmup + steps):
@@ -243,7 +259,7 @@ def bench(device: str, K: int, H: int, steps: int, warmup: int, idle: tuple[floa
                 times["pytorch_mppi"].append(dt_ms)
 
     peer_med, peer_p90 = _percentiles(times["pytorch_mppi"])
-    rows = []
+    rows = failed
     for name in variants:
         med, p90 = _percentiles(times[name])
         stage_med = {  # None for the stages a replayed period does not time one by one

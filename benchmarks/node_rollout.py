@@ -82,8 +82,13 @@ def main(argv=None) -> int:
                 variants[name] = TileRollout(model, samples_per_block=rows, block_dim=threads, mathdx=mathdx)
             for name, variant in variants.items():
                 t = time.perf_counter()
-                X = variant.rollout(x0, U)  # the first call compiles (tile kernels) or captures
-                sync()
+                try:
+                    X = variant.rollout(x0, U)  # the first call compiles (tile kernels) or captures
+                    sync()
+                except Exception as error:  # noqa: BLE001 (a kernel build can fail on a card; report it)
+                    failure = {"benchmark": "node_rollout", "device": str(device), "variant": name, "K": K}
+                    print(json.dumps({**failure, "error": f"{type(error).__name__}: {error}"[:500]}), flush=True)
+                    continue
                 first_s = time.perf_counter() - t
                 error = float((X - reference).abs().max())
                 med, p90 = _time(lambda v=variant, x=x0, u=U: v.rollout(x, u), sync, args.repeats)

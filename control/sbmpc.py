@@ -126,8 +126,9 @@ class QuadraticCost:
         same_shape = getattr(self, "_ref", None) is not None and self._ref.shape == ref.shape
         self._ref = ref
         if same_shape:  # in place: a controller replaying its period as a CUDA graph reads it there
-            for _q, _qf, _w, r in self._cache.values():
-                r.copy_(torch.as_tensor(ref, dtype=r.dtype))
+            with torch.inference_mode():  # the cached tensors are made inside evaluate's inference mode
+                for _q, _qf, _w, r in self._cache.values():
+                    r.copy_(torch.as_tensor(ref, dtype=r.dtype))
         else:
             self._cache = {}
 
