@@ -13,7 +13,9 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 # Compile the kernel modules for this card into Warp's kernel cache, one process each, in the background:
 # NVRTC takes about two minutes for the fish module (tests/softsim/test_cuda_codegen.py), which would
 # otherwise eat into the fish benchmark's and the tests' time limits.
-for m in softsim.arm.kernels softsim.fish.kernels softsim.cockroach.kernels; do
+modules=softsim.arm.kernels
+[[ $part == quick ]] || modules="$modules softsim.fish.kernels softsim.cockroach.kernels"
+for m in $modules; do
   python -c "import importlib, warp as wp; wp.config.quiet = True; wp.init(); \
 wp.compile_aot_module(importlib.import_module('$m'), device='cuda:0')" >"$out/compile_${m//./_}.log" 2>&1 &
 done
