@@ -293,9 +293,32 @@ def tendons_at(
     if ordered != 0:  # the terms strain_at stored, summed as the fused kernel's atomic adds are
         stretch = float(0.0)
         bend = wp.vec3(0.0, 0.0, 0.0)
-        for j in range(p.element_count):
+        # Four elements' terms are loaded before any is added: on a GPU this thread then waits for one
+        # memory round trip per four elements, not per element. The adds keep the element order, so the
+        # sums are the same bit for bit.
+        j = int(0)
+        while j + 4 <= p.element_count:
+            a0 = s.path_stretch_part[w, j]
+            a1 = s.path_stretch_part[w, j + 1]
+            a2 = s.path_stretch_part[w, j + 2]
+            a3 = s.path_stretch_part[w, j + 3]
+            b0 = s.path_bend_part[w, j]
+            b1 = s.path_bend_part[w, j + 1]
+            b2 = s.path_bend_part[w, j + 2]
+            b3 = s.path_bend_part[w, j + 3]
+            stretch += a0
+            stretch += a1
+            stretch += a2
+            stretch += a3
+            bend += b0
+            bend += b1
+            bend += b2
+            bend += b3
+            j += 4
+        while j < p.element_count:
             stretch += s.path_stretch_part[w, j]
             bend += s.path_bend_part[w, j]
+            j += 1
     pretension = p.tendon_pretension[w % p.tendon_pretension.shape[0]]
     for k in range(TENDON_COUNT):
         actuator = stepper_update(p, theta_in[w, k], rate_in[w, k], command[w, k], dt)
