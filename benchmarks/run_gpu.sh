@@ -24,16 +24,15 @@ python -c "import torch; from control.node import NeuralODE; from control.tile_r
 m = NeuralODE(10, 4, dt=1 / 32).cuda().eval(); x, u = torch.zeros(8, 10).cuda(), torch.zeros(8, 2, 4).cuda(); \
 [TileRollout(m, samples_per_block=r, block_dim=b, mathdx=g).rollout(x, u) for r, b, g in \
  ((8, 64, True), (16, 128, True))]; torch.cuda.synchronize()" >"$out/compile_tile.log" 2>&1 &
-if [[ $part == quick ]]; then
+if [[ $part == quick ]]; then  # most wanted first: whatever a cut-off run leaves in OUTDIR comes back
+  timeout 150 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 2>&1 \
+    | tee "$out/controller_gpu.jsonl"
   timeout 60 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.3 --worlds 1024,4096,16384,65536 \
     2>&1 | tee "$out/rod_gpu.jsonl"
   timeout 150 python -m pytest -m gpu -q -rf --durations=8 tests/softsim/test_arm_gpu.py \
     tests/control/test_controller.py tests/control/test_tile_rollout.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 40
-  wait
   timeout 60 python benchmarks/node_rollout.py --device cuda:0 --K 1024 4096 --repeats 30 --tile 8x64 16x128 \
     2>&1 | tee "$out/node_rollout_gpu.jsonl"
-  timeout 120 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 2>&1 \
-    | tee "$out/controller_gpu.jsonl"
 fi
 if [[ $part == rod || $part == all ]]; then
   timeout 90 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.2 2>&1 | tee "$out/rod_gpu.jsonl"
