@@ -28,3 +28,28 @@ def test_kernel_module_compiles_to_ptx_for_sm90(name, tmp_path):
     assert kernels
     for kernel in kernels:
         assert re.search(rf"\.entry {re.escape(kernel.key)}_[0-9a-f]+_cuda_kernel_forward\(", ptx), kernel.key
+
+
+# An H100's or H200's largest shared-memory allocation per block (the opt-in maximum, 227 KiB).
+SM90_MAX_SHARED_BYTES = 227 * 1024
+
+
+@pytest.mark.parametrize(
+    ("rows", "mathdx"),
+    [(8, False), (16, False), pytest.param(8, True, id="8-cublasdx")],  # cuBLASDx: ~90 s of LTO builds
+)
+def test_tile_rollout_kernel_compiles_for_sm90_within_shared_memory(rows, mathdx, tmp_path):
+    """The fused Neural ODE rollout (control.tile_rollout) at the benchmark's 3 x 128 MLP, n = 10: its
+    CUDA build succeeds (with cuBLASDx too) and asks for less shared memory than a block may have."""
+    import json
+
+    from control.tile_rollout import _kernel
+
+    wp.init()
+    kernel = _kernel(10, 128, 2, rows, mathdx)
+    paths = wp.compile_aot_module(kernel.module, arch=90, module_dir=tmp_path, use_ptx=True)
+    assert len(paths) == 1 and ".target sm_90" in paths[0].read_text(errors="replace")
+    (meta,) = tmp_path.glob("*.meta")
+    (smem,) = json.loads(meta.read_text()).values()
+    # the weights alone are 139 KiB: (10 x 128 + 2 x 128 x 128 + 128 x 10 + 2 x 128 + 10) float32
+    assert 139 * 1024 < smem <= SM90_MAX_SHARED_BYTES, smem
