@@ -20,7 +20,7 @@ import torch
 
 from control.node import NeuralODE
 
-__all__ = ["TileRollout"]
+__all__ = ["CPU_TILE_ARENA_BYTES", "TileRollout", "shared_memory_bytes"]
 
 
 class TileRollout:
@@ -122,6 +122,7 @@ class TileRollout:
         n = self.state_dim
         if H == 0:
             return x.new_zeros((K, 0, n))
+        self._check_shared_memory(x.device)
         with torch.no_grad():
             w = self._fold()
             tb = self.samples_per_block
@@ -158,12 +159,47 @@ class TileRollout:
             )
             return out if rows == K else out[:K]
 
+    def shared_memory_bytes(self) -> int:
+        """Shared memory one thread block of the kernel asks for [bytes] (see :func:`shared_memory_bytes`)."""
+        m = self.model
+        return shared_memory_bytes(m.state_dim, m.hidden[0], len(m.hidden) - 1, self.samples_per_block)
+
+    def _check_shared_memory(self, device: torch.device) -> None:
+        if device.type == "cuda":
+            limit = torch.cuda.get_device_properties(device).shared_memory_per_block_optin
+            where = f"a block on {torch.cuda.get_device_name(device)}"
+        else:
+            limit, where = CPU_TILE_ARENA_BYTES, "Warp's CPU tile arena"
+        need = self.shared_memory_bytes()
+        if need > limit:
+            raise ValueError(
+                f"samples_per_block = {self.samples_per_block} with hidden width {self.model.hidden[0]} needs "
+                f"{need} bytes of shared memory, more than the {limit} of {where}; use fewer samples_per_block"
+            )
+
     def _zeros(self, rows: int, like: torch.Tensor) -> torch.Tensor:
         """A cached zero offset of ``rows`` rows (one allocation, not one memset per rollout)."""
         z = self._zero_offset
         if z is None or z.shape[0] != rows or z.device != like.device:
             z = self._zero_offset = like.new_zeros((rows, self.state_dim))
         return z
+
+
+CPU_TILE_ARENA_BYTES = 256 * 1024
+"""Warp 1.19's per-block shared-memory arena for tile kernels on the CPU [bytes]."""
+
+
+def shared_memory_bytes(state_dim: int, width: int, hidden_count: int, rows: int) -> int:
+    """Shared memory one block of the rollout kernel asks for [bytes], float32.
+
+    The weights (``n w + max(L, 1) w^2 + max(L, 1) w + w n + n`` values, the hidden ones stacked), plus per
+    candidate row six tiles of width ``w`` and three of width ``n`` (the temporaries of one RK4 stage),
+    plus 8 bytes. It is the figure Warp 1.19's sm_90 build reports for n = 10, w = 128, L = 2 at 8 and 16
+    rows (167920 and 193456 bytes; tests/softsim/test_cuda_codegen.py checks it).
+    """
+    layers = max(1, hidden_count)
+    weights = state_dim * width + layers * width * width + layers * width + width * state_dim + state_dim
+    return 4 * (weights + rows * (6 * width + 3 * state_dim)) + 8
 
 
 def _pad_rows(t: torch.Tensor, rows: int) -> torch.Tensor:

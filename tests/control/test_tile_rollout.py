@@ -135,6 +135,10 @@ def test_refuses_models_and_settings_it_does_not_cover():
         with pytest.raises(ValueError, match="offset"):
             fused.rollout(x0, U, offset[:2])
         assert fused.rollout(x0, U[:, :0]).shape == (4, 0, N)
+        # 38 rows of the 3 x 128 model need 263680 bytes: more than Warp's CPU tile arena (refused before
+        # the kernel runs, which would otherwise abort the process)
+        with pytest.raises(ValueError, match=r"samples_per_block = 38 .* 263680 bytes .* 262144"):
+            TileRollout(_model(), samples_per_block=38).rollout(x0, U)
 
 
 @pytest.mark.gpu

@@ -43,7 +43,7 @@ def test_tile_rollout_kernel_compiles_for_sm90_within_shared_memory(rows, mathdx
     CUDA build succeeds (with cuBLASDx too) and asks for less shared memory than a block may have."""
     import json
 
-    from control.tile_rollout import _kernel
+    from control.tile_rollout import _kernel, shared_memory_bytes
 
     wp.init()
     kernel = _kernel(10, 128, 2, rows, mathdx)
@@ -53,3 +53,4 @@ def test_tile_rollout_kernel_compiles_for_sm90_within_shared_memory(rows, mathdx
     (smem,) = json.loads(meta.read_text()).values()
     # the weights alone are 139 KiB: (10 x 128 + 2 x 128 x 128 + 128 x 10 + 2 x 128 + 10) float32
     assert 139 * 1024 < smem <= SM90_MAX_SHARED_BYTES, smem
+    assert smem == shared_memory_bytes(10, 128, 2, rows)  # the figure TileRollout checks before a launch
