@@ -220,7 +220,7 @@ class GenericController:
     def _replayable(self) -> bool:
         """Whether this period replays a graph; the first period of each key runs eagerly (it warms up
         every lazy allocation and cache, which a capture must not make) and marks the key for capture."""
-        key = self._graph_key()
+        key = self._key = self._graph_key()
         if key in self._graphs:
             return True
         if any(k[1] != key[1] for k in self._graphs):
@@ -229,7 +229,7 @@ class GenericController:
         return False
 
     def _replay(self, x_host: torch.Tensor) -> _Period:
-        key = self._graph_key()
+        key = self._key  # as _replayable just found it
         captured = self._graphs[key]
         if captured is None:
             captured = self._graphs[key] = self._capture()
