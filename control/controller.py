@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from control.dynamics import parameter_versions
 from control.mapping import ReciprocalMapping
 from control.safety import FilterDecision, Intervention, PendingDecision, select
 from control.sbmpc import NO_FINITE_COST, SBMPC
@@ -215,7 +216,7 @@ class GenericController:
     def _graph_key(self) -> tuple:
         """What a captured period depends on beyond its buffers: the sampler's branch on a first input
         without a rate-limit reference, and the model's parameters (captured as they were)."""
-        return (getattr(self.sampler, "previous_action", None) is None, _parameter_versions(self.model))
+        return (getattr(self.sampler, "previous_action", None) is None, parameter_versions(self.model))
 
     def _replayable(self) -> bool:
         """Whether this period replays a graph; the first period of each key runs eagerly (it warms up
@@ -388,15 +389,6 @@ def _check_capturable(ctrl: GenericController) -> None:
         problems.append("the safety filter has no decide (its filter reads values back)")
     if problems:
         raise ValueError("cuda_graph=True cannot run here: " + "; ".join(problems))
-
-
-def _parameter_versions(model) -> tuple:
-    """In-place version counters of a model's parameters and buffers (through wrappers with ``.model``)."""
-    while not isinstance(model, torch.nn.Module) and hasattr(model, "model"):
-        model = model.model
-    if not isinstance(model, torch.nn.Module):
-        return ()
-    return tuple((id(t), t._version) for t in (*model.parameters(), *model.buffers()))
 
 
 def _prefers(obj, deferred: str, plain: str) -> bool:

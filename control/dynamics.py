@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
+import torch
+
 
 @runtime_checkable
 class DynamicsModel(Protocol):
@@ -33,3 +35,16 @@ class DynamicsModel(Protocol):
             ``(K, H, n)`` torch tensor: ``X[:, k]`` is the state after applying ``U[:, k]``.
         """
         ...
+
+
+def parameter_versions(model) -> tuple:
+    """A key that changes whenever a model's parameters or buffers change: each one's storage address and
+    torch's in-place version counter (an optimiser step, ``load_state_dict`` or ``.to(device)`` changes it).
+
+    Looks through wrappers that hold the module as ``.model``; ``()`` for a model that is no ``nn.Module``.
+    """
+    while not isinstance(model, torch.nn.Module) and hasattr(model, "model"):
+        model = model.model
+    if not isinstance(model, torch.nn.Module):
+        return ()
+    return tuple((t.data_ptr(), t._version) for t in (*model.parameters(), *model.buffers()))

@@ -199,6 +199,21 @@ class NeuralODE(nn.Module):
         Raises:
             ValueError: on shapes other than these.
         """
+        x, U, offset = self._rollout_inputs(x0, U, offset)
+        if U.shape[1] == 0:
+            return x.new_zeros((x.shape[0], 0, self.state_dim))
+        if self._foldable() and not torch.is_grad_enabled():
+            return self._rollout_folded(x, U, offset)
+        states = []
+        for k in range(U.shape[1]):
+            x = self._step(x, U[:, k])
+            if offset is not None:
+                x = x + offset
+            states.append(x)
+        return torch.stack(states, dim=1)
+
+    def _rollout_inputs(self, x0, U, offset=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """:meth:`rollout`'s arguments as tensors of the module's device and dtype, shapes checked."""
         x = self._as_input(x0, "x0", (self.state_dim,))
         U = torch.as_tensor(U)
         if U.ndim != 3:
@@ -212,17 +227,7 @@ class NeuralODE(nn.Module):
                 raise ValueError(
                     f"x0 and offset must have the same batch size K, got {x.shape[0]} and {offset.shape[0]}"
                 )
-        if U.shape[1] == 0:
-            return x.new_zeros((x.shape[0], 0, self.state_dim))
-        if self._foldable() and not torch.is_grad_enabled():
-            return self._rollout_folded(x, U, offset)
-        states = []
-        for k in range(U.shape[1]):
-            x = self._step(x, U[:, k])
-            if offset is not None:
-                x = x + offset
-            states.append(x)
-        return torch.stack(states, dim=1)
+        return x, U, offset
 
     def _foldable(self) -> bool:
         """The built-in RK4 on this class's own MLP vector field (a subclass may define another field)."""

@@ -442,7 +442,7 @@ class SBMPC:
         # The mean, the probabilities and the previous action keep their storage from one episode to the
         # next (written in place): a controller that replays its period as a CUDA graph reads them there.
         if getattr(self, "mean", None) is None:
-            self.mean = self._initial_mean.clone()
+            self.mean = torch.empty_like(self._initial_mean)
             """The warm-started mean sequence [action units], shape (H, m) (categorical columns hold the mode)."""
             self.probabilities = [
                 torch.empty((self.horizon, v.numel()), dtype=self.dtype, device=self.device) for v in self._values

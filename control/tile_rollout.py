@@ -18,6 +18,7 @@ import functools
 
 import torch
 
+from control.dynamics import parameter_versions
 from control.node import NeuralODE
 
 __all__ = ["CPU_TILE_ARENA_BYTES", "TileRollout", "shared_memory_bytes"]
@@ -63,13 +64,10 @@ class TileRollout:
         self._folded_at: tuple | None = None
         self._weights: dict[str, torch.Tensor] = {}
         self._zero_offset: torch.Tensor | None = None
-
-    def _versions(self) -> tuple:
-        tensors = [*self.model.parameters(), *self.model.buffers()]
-        return (next(iter(self.model.buffers())).device, *(t._version for t in tensors), *(id(t) for t in tensors))
+        self._fits: set[torch.device] = set()  # devices whose shared memory the block fits
 
     def _fold(self) -> dict[str, torch.Tensor]:
-        versions = self._versions()
+        versions = parameter_versions(self.model)
         if versions != self._folded_at:
             with torch.no_grad():
                 f = self.model.folded_parameters()
@@ -107,18 +105,8 @@ class TileRollout:
             or any(torch.is_tensor(v) and v.requires_grad for v in (x0, U, offset))
         ):
             return model.rollout(x0, U, offset)  # the differentiable path
-        x = model._as_input(x0, "x0", (self.state_dim,))
-        U = torch.as_tensor(U)
-        if U.ndim != 3:
-            raise ValueError(f"U must have shape (K, H, {self.action_dim}), got {tuple(U.shape)}")
-        U = model._as_input(U, "U", (U.shape[1], self.action_dim))
+        x, U, offset = model._rollout_inputs(x0, U, offset)
         K, H, m = U.shape
-        if K != x.shape[0]:
-            raise ValueError(f"x0 and U must have the same batch size K, got {x.shape[0]} and {K}")
-        if offset is not None:
-            offset = model._as_input(offset, "offset", (self.state_dim,))
-            if offset.shape[0] != K:
-                raise ValueError(f"x0 and offset must have the same batch size K, got {K} and {offset.shape[0]}")
         n = self.state_dim
         if H == 0:
             return x.new_zeros((K, 0, n))
@@ -165,6 +153,8 @@ class TileRollout:
         return shared_memory_bytes(m.state_dim, m.hidden[0], len(m.hidden) - 1, self.samples_per_block)
 
     def _check_shared_memory(self, device: torch.device) -> None:
+        if device in self._fits:
+            return
         if device.type == "cuda":
             limit = torch.cuda.get_device_properties(device).shared_memory_per_block_optin
             where = f"a block on {torch.cuda.get_device_name(device)}"
@@ -176,6 +166,7 @@ class TileRollout:
                 f"samples_per_block = {self.samples_per_block} with hidden width {self.model.hidden[0]} needs "
                 f"{need} bytes of shared memory, more than the {limit} of {where}; use fewer samples_per_block"
             )
+        self._fits.add(device)
 
     def _zeros(self, rows: int, like: torch.Tensor) -> torch.Tensor:
         """A cached zero offset of ``rows`` rows (one allocation, not one memset per rollout)."""

@@ -293,9 +293,9 @@ def tendons_at(
     if ordered != 0:  # the terms strain_at stored, summed as the fused kernel's atomic adds are
         stretch = float(0.0)
         bend = wp.vec3(0.0, 0.0, 0.0)
-        # Four elements' terms are loaded before any is added: on a GPU this thread then waits for one
-        # memory round trip per four elements, not per element. The adds keep the element order, so the
-        # sums are the same bit for bit.
+        # Four elements' terms are loaded before any is added, so that on a GPU this thread waits for one
+        # memory round trip per four elements, not per element (the reasoning; not yet timed on a card).
+        # The adds keep the element order, so the sums are the same bit for bit.
         j = int(0)
         while j + 4 <= p.element_count:
             a0 = s.path_stretch_part[w, j]
