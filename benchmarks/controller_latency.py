@@ -37,6 +37,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
+from node_rollout import tile_setting  # noqa: E402 (beside this script)
+
 from control.controller import CUDAGraphRollout, GenericController  # noqa: E402
 from control.safety import AdaptiveCBF, OutsideSpheres, StateBox  # noqa: E402
 from control.sbmpc import SBMPC, QuadraticCost  # noqa: E402
@@ -94,12 +96,13 @@ class _LocalRK4MLP(torch.nn.Module):
         return torch.stack(out, 1)
 
 
-def ours(model, device, K, H, *, rollout: str = "torch", graph_period: bool = False):
+def ours(model, device, K, H, *, rollout: str = "torch", graph_period: bool = False, tile=(8, 64, True)):
     """GenericController = SBMPC + adaptive CBF (box on every state, a sphere on the tip) + mapping.
 
     ``rollout``: ``"torch"`` (the model's own rollout), ``"cuda_graph"`` (it, replayed as one CUDA graph)
-    or ``"tile"`` (:class:`control.tile_rollout.TileRollout`, one fused kernel); ``graph_period``: the
-    whole period replayed as one CUDA graph (``GenericController(cuda_graph=True)``).
+    or ``"tile"`` (:class:`control.tile_rollout.TileRollout`, one fused kernel, ``tile`` = (samples per
+    block, threads per block, cuBLASDx)); ``graph_period``: the whole period replayed as one CUDA graph
+    (``GenericController(cuda_graph=True)``).
     """
     ref = torch.full((STATE_DIM,), 0.5)
     cost = QuadraticCost(state_weight=1.0, action_weight=0.01, reference=ref.numpy())
@@ -121,7 +124,8 @@ def ours(model, device, K, H, *, rollout: str = "torch", graph_period: bool = Fa
     if rollout == "cuda_graph":
         rollout_model = CUDAGraphRollout(model, samples=K, horizon=H, device=device)
     elif rollout == "tile":
-        rollout_model = TileRollout(model)
+        rows, threads, mathdx = tile
+        rollout_model = TileRollout(model, samples_per_block=rows, block_dim=threads, mathdx=mathdx)
     else:
         rollout_model = model
     ctrl = GenericController(rollout_model, sampler, cbf, synchronize_timings=False, cuda_graph=graph_period)
@@ -202,14 +206,24 @@ def _percentiles(ms):
     return statistics.median(ms), float(np.percentile(ms, 90))
 
 
-def bench(device: str, K: int, H: int, steps: int, warmup: int, idle: tuple[float, float]) -> list[dict]:
+def bench(
+    device: str, K: int, H: int, steps: int, warmup: int, idle: tuple[float, float], tiles=((8, 64, True),)
+) -> list[dict]:
     model, source = neural_ode(device)
     variants = {"ours": ours(model, device, K, H)}
+    tile_of = {}  # variant -> its TileRollout setting
     if device.startswith("cuda"):  # on the CPU the tile kernel runs on one thread: a test path there
         variants["ours+cuda_graph"] = ours(model, device, K, H, rollout="cuda_graph")
-        variants["ours+tile"] = ours(model, device, K, H, rollout="tile")
         variants["ours+graph"] = ours(model, device, K, H, graph_period=True)
-        variants["ours+tile+graph"] = ours(model, device, K, H, rollout="tile", graph_period=True)
+        for tile in tiles:  # named ours+tile(ROWSxTHREADS[:scalar]) when there are several settings
+            rows, threads, mathdx = tile
+            setting = f"{rows}x{threads}{'' if mathdx else ':scalar'}"
+            label = "" if len(tiles) == 1 else f"({setting})"
+            tile_of[f"ours+tile{label}"] = tile_of[f"ours+tile{label}+graph"] = setting
+            variants[f"ours+tile{label}"] = ours(model, device, K, H, rollout="tile", tile=tile)
+            variants[f"ours+tile{label}+graph"] = ours(
+                model, device, K, H, rollout="tile", graph_period=True, tile=tile
+            )
     mppi = peer(model, device, K, H)
     cuda = device.startswith("cuda")
     x0 = torch.zeros(STATE_DIM, device=device)
@@ -272,6 +286,7 @@ def bench(device: str, K: int, H: int, steps: int, warmup: int, idle: tuple[floa
                 "device": device,
                 "device_name": torch.cuda.get_device_name(device) if cuda else platform.processor() or "cpu",
                 "variant": name,
+                "tile": tile_of.get(name),
                 "K": K,
                 "H": H,
                 "n": STATE_DIM,
@@ -324,6 +339,14 @@ def main(argv=None) -> int:
     parser.add_argument("--idle-threshold", type=float, default=0.10, help="others' CPU share to wait for")
     parser.add_argument("--max-wait", type=float, default=120.0, help="longest wait for idle, per block [s]")
     parser.add_argument("--json", type=Path, default=None, help="also append the JSON lines to this file")
+    parser.add_argument(
+        "--tile",
+        type=tile_setting,
+        nargs="+",
+        default=[(8, 64, True)],
+        metavar="ROWSxTHREADS",
+        help="TileRollout settings for the CUDA tile variants (candidates x threads per block[:scalar])",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     devices = args.devices or (["cpu", "cuda:0"] if torch.cuda.is_available() else ["cpu"])
@@ -334,7 +357,9 @@ def main(argv=None) -> int:
     try:
         for device in devices:
             for K in args.K:
-                for row in bench(device, K, args.H, args.steps, args.warmup, (args.idle_threshold, args.max_wait)):
+                for row in bench(
+                    device, K, args.H, args.steps, args.warmup, (args.idle_threshold, args.max_wait), tuple(args.tile)
+                ):
                     line = json.dumps(row)
                     print(line, flush=True)
                     if out is not None:

@@ -43,7 +43,8 @@ def _time(fn, sync, repeats: int) -> tuple[float, float]:
     return statistics.median(ms), float(np.percentile(ms, 90))
 
 
-def _tile_setting(text: str) -> tuple[int, int, bool]:
+def tile_setting(text: str) -> tuple[int, int, bool]:
+    """``ROWSxTHREADS[:scalar]`` -> (samples_per_block, block_dim, mathdx), for argparse."""
     size, _, gemm = text.partition(":")
     rows, threads = (int(v) for v in size.split("x"))
     if gemm not in ("", "scalar"):
@@ -57,7 +58,7 @@ def main(argv=None) -> int:
     parser.add_argument("--K", type=int, nargs="+", default=[256, 1024, 4096])
     parser.add_argument("--H", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=50)
-    parser.add_argument("--tile", type=_tile_setting, nargs="+", default=[(8, 64, True)], metavar="ROWSxTHREADS")
+    parser.add_argument("--tile", type=tile_setting, nargs="+", default=[(8, 64, True)], metavar="ROWSxTHREADS")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     cuda = device.type == "cuda"

@@ -19,19 +19,24 @@ for m in $modules; do
   python -c "import importlib, warp as wp; wp.config.quiet = True; wp.init(); \
 wp.compile_aot_module(importlib.import_module('$m'), device='cuda:0')" >"$out/compile_${m//./_}.log" 2>&1 &
 done
-# the tile-rollout kernels the rollout and controller benchmarks use (cuBLASDx builds take a while)
-python -c "import torch; from control.node import NeuralODE; from control.tile_rollout import TileRollout; \
+# the tile-rollout kernels the rollout and controller benchmarks use, one process per setting (a cuBLASDx
+# build is about 90 s of single-threaded LTO)
+tiles="8x64 8x128 8x256 16x128"
+for t in $tiles; do
+  python -c "import torch; from control.node import NeuralODE; from control.tile_rollout import TileRollout; \
 m = NeuralODE(10, 4, dt=1 / 32).cuda().eval(); x, u = torch.zeros(8, 10).cuda(), torch.zeros(8, 2, 4).cuda(); \
-[TileRollout(m, samples_per_block=r, block_dim=b, mathdx=g).rollout(x, u) for r, b, g in \
- ((8, 64, True), (16, 128, True))]; torch.cuda.synchronize()" >"$out/compile_tile.log" 2>&1 &
+r, b = map(int, '$t'.split('x')); TileRollout(m, samples_per_block=r, block_dim=b).rollout(x, u); \
+torch.cuda.synchronize()" >"$out/compile_tile_$t.log" 2>&1 &
+done
 if [[ $part == quick ]]; then  # most wanted first: whatever a cut-off run leaves in OUTDIR comes back
-  timeout 150 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 2>&1 \
-    | tee "$out/controller_gpu.jsonl"
+  # the rod first: it needs only the arm module, and gives the tile builds a minute
   timeout 60 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.3 --worlds 1024,4096,16384,65536 \
     2>&1 | tee "$out/rod_gpu.jsonl"
+  timeout 150 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 --tile $tiles \
+    2>&1 | tee "$out/controller_gpu.jsonl"
   timeout 150 python -m pytest -m gpu -q -rf --durations=8 tests/softsim/test_arm_gpu.py \
     tests/control/test_controller.py tests/control/test_tile_rollout.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 40
-  timeout 60 python benchmarks/node_rollout.py --device cuda:0 --K 1024 4096 --repeats 30 --tile 8x64 16x128 \
+  timeout 60 python benchmarks/node_rollout.py --device cuda:0 --K 1024 4096 --repeats 30 --tile $tiles \
     2>&1 | tee "$out/node_rollout_gpu.jsonl"
 fi
 if [[ $part == rod || $part == all ]]; then
@@ -40,7 +45,7 @@ fi
 if [[ $part == others || $part == all ]]; then
   wait  # the kernel modules are compiled
   timeout 90 python benchmarks/node_rollout.py --device cuda:0 --K 256 1024 4096 --repeats 30 \
-    --tile 8x64 16x128 8x64:scalar 2>&1 | tee "$out/node_rollout_gpu.jsonl"
+    --tile $tiles 8x64:scalar 2>&1 | tee "$out/node_rollout_gpu.jsonl"
   timeout 120 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 2>&1 \
     | tee "$out/controller_gpu.jsonl"
   timeout 50 python benchmarks/fish_cockroach_throughput.py --device cuda:0 --seconds 0.2 2>&1 \

@@ -35,19 +35,26 @@ SM90_MAX_SHARED_BYTES = 227 * 1024
 
 
 @pytest.mark.parametrize(
-    ("rows", "mathdx"),
-    [(8, False), (16, False), pytest.param(8, True, id="8-cublasdx")],  # cuBLASDx: ~90 s of LTO builds
+    ("rows", "block_dim", "mathdx"),
+    # cuBLASDx at TileRollout's default block (8 candidates, 64 threads): a few minutes of LTO builds
+    [(8, 256, False), (16, 128, False), pytest.param(8, 64, True, id="8-64-cublasdx")],
 )
-def test_tile_rollout_kernel_compiles_for_sm90_within_shared_memory(rows, mathdx, tmp_path):
+def test_tile_rollout_kernel_compiles_for_sm90_within_shared_memory(rows, block_dim, mathdx, tmp_path):
     """The fused Neural ODE rollout (control.tile_rollout) at the benchmark's 3 x 128 MLP, n = 10: its
-    CUDA build succeeds (with cuBLASDx too) and asks for less shared memory than a block may have."""
+    CUDA build for a block of ``block_dim`` threads succeeds (with cuBLASDx too) and asks for less shared
+    memory than a block may have."""
     import json
 
     from control.tile_rollout import _kernel, shared_memory_bytes
 
     wp.init()
     kernel = _kernel(10, 128, 2, rows, mathdx)
-    paths = wp.compile_aot_module(kernel.module, arch=90, module_dir=tmp_path, use_ptx=True)
+    default = kernel.module.options["block_dim"]
+    kernel.module.options["block_dim"] = block_dim  # as wp.launch_tiled(..., block_dim=...) builds it
+    try:
+        paths = wp.compile_aot_module(kernel.module, arch=90, module_dir=tmp_path, use_ptx=True)
+    finally:
+        kernel.module.options["block_dim"] = default
     assert len(paths) == 1 and ".target sm_90" in paths[0].read_text(errors="replace")
     (meta,) = tmp_path.glob("*.meta")
     (smem,) = json.loads(meta.read_text()).values()
