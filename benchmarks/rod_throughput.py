@@ -31,7 +31,9 @@ from softsim.timing import time_launches
 HORIZONTAL = quaternion_about((0.0, 1.0, 0.0), math.pi / 2)
 
 
-def softsim_throughput(world_count: int, device: str, *, seconds: float, chunk: int, mode: str | None = None) -> dict:
+def softsim_throughput(
+    world_count: int, device: str, *, seconds: float, chunk: int, mode: str | None = None, profile: bool = False
+) -> dict:
     warp()  # initialise Warp quietly
     config = RodArmConfig(base_quaternion=HORIZONTAL)
     model = Model.from_config(config, world_count=world_count, device=device)
@@ -58,6 +60,7 @@ def softsim_throughput(world_count: int, device: str, *, seconds: float, chunk: 
     if not np.isfinite(a.node_position.numpy()).all():
         raise FloatingPointError("rod diverged during the benchmark")
     steps = calls * 2 * chunk
+    kernels = kernel_times(solver, model, a, b, control, dt, chunk) if (profile and cuda) else None
     return {
         "code": "softsim",
         "device": device,
@@ -71,7 +74,23 @@ def softsim_throughput(world_count: int, device: str, *, seconds: float, chunk: 
         "world_seconds_per_s": steps * dt * world_count / wall,
         "mode": solver.mode + ("+cuda-graph" if cuda else ""),
         "substeps_per_launch": chunk,
+        **({"kernel_us_per_step": kernels} if kernels is not None else {}),
     }
+
+
+def kernel_times(solver, model, a, b, control, dt: float, steps: int) -> dict[str, float]:
+    """Each kernel's CUDA time per rod step [us], from ``steps`` eager steps under Warp's activity timing
+    (the kernels the graphs replay, each timed on the card; launch gaps are not in these figures)."""
+    wp = warp()
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    solver.step(model, a, b, control, dt, steps)
+    totals: dict[str, float] = {}
+    for r in wp.timing_end():
+        name = r.name.removeprefix("forward kernel ")
+        stem, _, tail = name.rpartition("_")  # drop the module hash Warp appends
+        name = stem if stem and all(c in "0123456789abcdef" for c in tail) else name
+        totals[name] = totals.get(name, 0.0) + r.elapsed
+    return {name: round(ms * 1e3 / steps, 3) for name, ms in sorted(totals.items())}
 
 
 def pyelastica_throughput(rod_count: int, *, steps: int) -> dict | None:
@@ -156,6 +175,7 @@ def main(argv=None) -> None:
         "--modes", default=None, help="solver modes, comma-separated (default: fused on CPU; staged and fused on CUDA)"
     )
     parser.add_argument("--no-peer", action="store_true", help="skip PyElastica")
+    parser.add_argument("--profile", action="store_true", help="CUDA: add each kernel's time per step")
     args = parser.parse_args(argv)
     devices = ["cpu", "cuda:0"] if args.device == "all" else [resolve_device(args.device)]
     peer = {}
@@ -179,7 +199,7 @@ def main(argv=None) -> None:
             for mode in modes:
                 # CPU: >= 4 launches of `chunk` steps per second of work; CUDA: 50-step graphs
                 chunk = 50 if cuda else int(min(500, max(5, 1e7 * args.seconds / (4 * 40 * w))))
-                row = softsim_throughput(w, device, seconds=args.seconds, chunk=chunk, mode=mode)
+                row = softsim_throughput(w, device, seconds=args.seconds, chunk=chunk, mode=mode, profile=args.profile)
                 if w in peer and not cuda:
                     row["pyelastica_element_steps_per_s"] = peer[w]["element_steps_per_s"]
                     row["ratio_vs_pyelastica"] = row["element_steps_per_s"] / peer[w]["element_steps_per_s"]

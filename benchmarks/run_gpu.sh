@@ -30,7 +30,7 @@ torch.cuda.synchronize()" >"$out/compile_tile_$t.log" 2>&1 &
 done
 if [[ $part == quick ]]; then  # most wanted first: whatever a cut-off run leaves in OUTDIR comes back
   # the rod first: it needs only the arm module, and gives the tile builds a minute
-  timeout 60 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.3 --worlds 1024,4096,16384,65536 \
+  timeout 60 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.3 --worlds 1024,4096,16384,65536 --profile \
     2>&1 | tee "$out/rod_gpu.jsonl"
   timeout 150 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 --tile $tiles \
     2>&1 | tee "$out/controller_gpu.jsonl"
