@@ -341,11 +341,12 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="also append the JSON lines to this file")
     parser.add_argument(
         "--tile",
-        type=tile_setting,
+        type=lambda text: None if text == "none" else tile_setting(text),
         nargs="+",
         default=[(8, 64, True)],
         metavar="ROWSxTHREADS",
-        help="TileRollout settings for the CUDA tile variants (candidates x threads per block[:scalar])",
+        help="TileRollout settings for the CUDA tile variants (candidates x threads per block[:scalar]); "
+        "'none': no tile variants",
     )
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -358,7 +359,13 @@ def main(argv=None) -> int:
         for device in devices:
             for K in args.K:
                 for row in bench(
-                    device, K, args.H, args.steps, args.warmup, (args.idle_threshold, args.max_wait), tuple(args.tile)
+                    device,
+                    K,
+                    args.H,
+                    args.steps,
+                    args.warmup,
+                    (args.idle_threshold, args.max_wait),
+                    tuple(t for t in args.tile if t),
                 ):
                     line = json.dumps(row)
                     print(line, flush=True)

@@ -2,8 +2,9 @@
 # Runs every benchmark and the CUDA tests on cuda:0, writing logs and JSON lines into OUTDIR
 # (benchmarks first: each has its own time limit, and the whole fits a 10-minute slot).
 #   usage: bash benchmarks/run_gpu.sh OUTDIR [rod|others|tests|all|quick]   (default all)
-# quick: the rod at 1024-65536 worlds, the rollout and controller latencies, the arm, controller and
-# tile-rollout CUDA tests (about 6 minutes).
+# quick: the rod at 1024-65536 worlds, the controller latencies, the arm and controller CUDA tests, then
+# (once the tile kernels are built) the controller with them, the tile-rollout CUDA test and the rollout
+# alone (at most about 9 minutes).
 set -uo pipefail
 out=${1:?usage: run_gpu.sh OUTDIR [rod|others|tests|all|quick]}
 part=${2:-all}
@@ -20,22 +21,39 @@ for m in $modules; do
 wp.compile_aot_module(importlib.import_module('$m'), device='cuda:0')" >"$out/compile_${m//./_}.log" 2>&1 &
 done
 # the tile-rollout kernels the rollout and controller benchmarks use, one process per setting (a cuBLASDx
-# build is about 90 s of single-threaded LTO)
+# build is 1-4 minutes of single-threaded LTO)
 tiles="8x64 8x128 8x256 16x128"
+tile_pids=()
 for t in $tiles; do
   python -c "import torch; from control.node import NeuralODE; from control.tile_rollout import TileRollout; \
 m = NeuralODE(10, 4, dt=1 / 32).cuda().eval(); x, u = torch.zeros(8, 10).cuda(), torch.zeros(8, 2, 4).cuda(); \
 r, b = map(int, '$t'.split('x')); TileRollout(m, samples_per_block=r, block_dim=b).rollout(x, u); \
 torch.cuda.synchronize()" >"$out/compile_tile_$t.log" 2>&1 &
+  tile_pids+=($!)
 done
+wait_tiles() {  # until the tile builds are done or SECONDS (since the start) reaches $1
+  while ((SECONDS < $1)); do
+    local alive=0
+    for p in "${tile_pids[@]}"; do kill -0 "$p" 2>/dev/null && alive=1; done
+    ((alive)) || return 0
+    sleep 2
+  done
+  echo "run_gpu.sh: tile builds still running at ${SECONDS} s" >&2
+}
 if [[ $part == quick ]]; then  # most wanted first: whatever a cut-off run leaves in OUTDIR comes back
   # the rod first: it needs only the arm module, and gives the tile builds a minute
   timeout 60 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.3 --worlds 1024,4096,16384,65536 --profile \
     2>&1 | tee "$out/rod_gpu.jsonl"
-  timeout 150 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 --tile $tiles \
+  # the variants without the tile kernel first; all of them once the tile builds are done
+  timeout 90 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 --tile none \
     2>&1 | tee "$out/controller_gpu.jsonl"
-  timeout 150 python -m pytest -m gpu -q -rf --durations=8 tests/softsim/test_arm_gpu.py \
-    tests/control/test_controller.py tests/control/test_tile_rollout.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 40
+  # the arm's and the controller's CUDA tests while the tile builds go on
+  timeout 100 python -m pytest -m gpu -q -rf --durations=8 tests/softsim/test_arm_gpu.py \
+    tests/control/test_controller.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 40
+  wait_tiles 300
+  timeout 150 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 --tile $tiles \
+    2>&1 | tee "$out/controller_tile_gpu.jsonl"
+  timeout 60 python -m pytest -m gpu -q -rf tests/control/test_tile_rollout.py 2>&1 | tee "$out/gpu_tile_tests.log"
   timeout 60 python benchmarks/node_rollout.py --device cuda:0 --K 1024 4096 --repeats 30 --tile $tiles \
     2>&1 | tee "$out/node_rollout_gpu.jsonl"
 fi
