@@ -2,9 +2,10 @@
 # Runs every benchmark and the CUDA tests on cuda:0, writing logs and JSON lines into OUTDIR
 # (benchmarks first: each has its own time limit, and the whole fits a 10-minute slot).
 #   usage: bash benchmarks/run_gpu.sh OUTDIR [rod|others|tests|all|quick]   (default all)
-# quick: the rod at 1024-65536 worlds, the controller latencies, the arm and controller CUDA tests, then
-# (once the tile kernels are built) the controller with them, the tile-rollout CUDA test and the rollout
-# alone (at most about 9 minutes).
+# quick: the controller latencies without the tile kernel, the rod at 1024-65536 worlds, then (once the tile
+# kernels are built) the controller with them, the arm, controller and tile CUDA tests and the rollout
+# alone (at most about 7 minutes; with WARP_CACHE_PATH naming a cache benchmarks/prebuild_cuda_cache.py
+# filled, nothing is built).
 set -uo pipefail
 out=${1:?usage: run_gpu.sh OUTDIR [rod|others|tests|all|quick]}
 part=${2:-all}
@@ -41,20 +42,17 @@ wait_tiles() {  # until the tile builds are done or SECONDS (since the start) re
   echo "run_gpu.sh: tile builds still running at ${SECONDS} s" >&2
 }
 if [[ $part == quick ]]; then  # most wanted first: whatever a cut-off run leaves in OUTDIR comes back
-  # the rod first: it needs only the arm module, and gives the tile builds a minute
-  timeout 60 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.3 --worlds 1024,4096,16384,65536 --profile \
-    2>&1 | tee "$out/rod_gpu.jsonl"
-  # the variants without the tile kernel first; all of them once the tile builds are done
-  timeout 90 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 --tile none \
+  # the controller without the tile variants, then the rod, while the tile kernels build (or load)
+  timeout 75 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 --tile none \
     2>&1 | tee "$out/controller_gpu.jsonl"
-  # the arm's and the controller's CUDA tests while the tile builds go on
-  timeout 100 python -m pytest -m gpu -q -rf --durations=8 tests/softsim/test_arm_gpu.py \
-    tests/control/test_controller.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 40
-  wait_tiles 300
-  timeout 150 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 --tile $tiles \
+  timeout 45 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.3 --worlds 1024,4096,16384,65536 \
+    --modes staged --profile 2>&1 | tee "$out/rod_gpu.jsonl"
+  wait_tiles 240
+  timeout 120 python benchmarks/controller_latency.py --devices cuda:0 --steps 15 --warmup 3 --max-wait 2 --tile $tiles \
     2>&1 | tee "$out/controller_tile_gpu.jsonl"
-  timeout 60 python -m pytest -m gpu -q -rf tests/control/test_tile_rollout.py 2>&1 | tee "$out/gpu_tile_tests.log"
-  timeout 60 python benchmarks/node_rollout.py --device cuda:0 --K 1024 4096 --repeats 30 --tile $tiles \
+  timeout 100 python -m pytest -m gpu -q -rf --durations=8 tests/softsim/test_arm_gpu.py \
+    tests/control/test_controller.py tests/control/test_tile_rollout.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 40
+  timeout 45 python benchmarks/node_rollout.py --device cuda:0 --K 1024 4096 --repeats 30 --tile $tiles \
     2>&1 | tee "$out/node_rollout_gpu.jsonl"
 fi
 if [[ $part == rod || $part == all ]]; then
