@@ -84,6 +84,7 @@ class RodParams:
     tendon_pretension: wp.array(dtype=float)
     tendon_slack: wp.array2d(dtype=float)
     rest_path_length: float
+    rest_path_offset: float
     capstan_radius: float
     capstan_rate_limit: float
     capstan_accel_limit: float
@@ -105,9 +106,9 @@ class RodScratch:
     node_force: wp.array2d(dtype=wp.vec3)  # Q_j^T n_j [N], lab frame
     couple_bend: wp.array2d(dtype=wp.vec3)  # tau_j [N m]
     couple_transport: wp.array2d(dtype=wp.vec3)  # kappa_j x tau_j D0_j [N m]
-    path_stretch: wp.array(dtype=float)  # (W,) sum_j l0_j (1 + sigma_j . e3) [m]
+    path_stretch: wp.array(dtype=float)  # (W,) sum_j l0_j sigma_j . e3, the path's stretch [m]
     path_bend: wp.array(dtype=wp.vec3)  # (W,) sum_j D0_j kappa_j [rad]
-    path_stretch_part: wp.array2d(dtype=float)  # l0_j (1 + sigma_j . e3), summed in order when `ordered`
+    path_stretch_part: wp.array2d(dtype=float)  # l0_j sigma_j . e3, summed in order when `ordered`
     path_bend_part: wp.array2d(dtype=wp.vec3)  # D0_j kappa_j, ditto
 
 
@@ -229,7 +230,10 @@ def strain_at(
         l0 = p.rest_length[j]
         e = float(length) / l0
         s.dilatation[w, j] = e
-        s.shear_strain[w, j] = wp.vec3(wp.quat_rotate_inv(q[w, j], d)) / l0 - wp.vec3(0.0, 0.0, 1.0)
+        # (the subtraction of e3 too: in float32 it would cancel to a 6e-8 quantum, 2e-10 m per element
+        # on the tendon path)
+        l0d = wp.float64(l0)
+        s.shear_strain[w, j] = wp.vec3(wp.quat_rotate_inv(q[w, j], d) / l0d - wp.vec3d(0.0, 0.0, 1.0))
         s.dilatation_rate[w, j] = wp.dot(wp.vec3(d / length), v[w, j + 1] - v[w, j]) / l0
         # Curvature at Voronoi j: rotation vector of Q_{j-1} -> Q_j over D0_j [G18 eq. 2.11]; the ghost
         # element j - 1 = -1 is the clamp frame, its Voronoi domain is the first half element.
@@ -242,7 +246,10 @@ def strain_at(
         # in order when one thread runs every j (the fused kernel); with one thread per element (CUDA) the
         # order of float atomics varies from run to run, so `ordered` stores the terms for stage 3 to sum
         # in order instead (deterministic, the fused kernel's order).
-        stretch_term = l0 * (1.0 + s.shear_strain[w, j][2])
+        # The stretch term is the deviation l0 sigma . e3 from the rest length (about 1e-3 m), not the
+        # length l0 (1 + sigma . e3): a float32 sum of the whole 0.3 m path would carry a 3e-8 m quantum,
+        # 6e-4 N of tension at the default tendon stiffness; the deviation's is some 1e-10 m.
+        stretch_term = l0 * s.shear_strain[w, j][2]
         bend_term = p.rest_voronoi[j] * kappa
         if ordered != 0:
             s.path_stretch_part[w, j] = stretch_term
@@ -285,7 +292,9 @@ def tendons_at(
     #   l_k = sum_j l0_j (1 + sigma_j . e3) - sum_j D0_j kappa_j . (e3 x rho_k),
     # the length whose tension T does the work of the T1 section force +T e3 and couple -T e3 x rho, so
     # tendons are conservative (energy tests hold with tendons); exact for a circular arc, first order in
-    # shear and twist. The clamp's Voronoi domain (the first half element) is included.
+    # shear and twist. The clamp's Voronoi domain (the first half element) is included. Lengths here are
+    # taken relative to the rod's rest length L = sum_j l0_j (path and free length alike), so the float32
+    # sums carry millimetres, not the whole path.
     pw = w % p.tendon_stiffness.shape[0]
     k_t = p.tendon_stiffness[pw]
     stretch = s.path_stretch[w]
@@ -327,9 +336,10 @@ def tendons_at(
         rate_out[w, k] = actuator[1]
         path = stretch - wp.dot(bend, wp.cross(wp.vec3(0.0, 0.0, 1.0), p.tendon_offset[k]))
         # Free length l0 - r_c theta + slack, with l0 set so that the straight rod at theta = 0, compressed
-        # by the tendons, carries the pretension; T = max(0, k_t (l - l_free)) (models.md 1.3).
+        # by the tendons, carries the pretension; T = max(0, k_t (l - l_free)) (models.md 1.3). Both less
+        # L: rest_path_offset = rest_path_length - L, formed in float64 on the host.
         free = (
-            p.rest_path_length
+            p.rest_path_offset
             - pretension / k_t
             - p.capstan_radius * theta
             + p.tendon_slack[w % p.tendon_slack.shape[0], k]
@@ -352,12 +362,15 @@ def internal_at(
     # Tendon rest-strain model T1 (models.md 1.3): sigma0_eff = sigma0 - S^-1 sum T e3 and
     # kappa0_eff = kappa0 + B^-1 sum T e3 x rho, i.e. the section force gains the tendon's tension +T e3
     # (so a free rod ends compressed by T / EA) and the couple gains rho x T e3 = -T e3 x rho.
-    total = float(0.0)
-    moment = wp.vec3(0.0, 0.0, 0.0)
-    for k in range(TENDON_COUNT):
-        tk = tension[w, k]
-        total += tk
-        moment += tk * wp.cross(wp.vec3(0.0, 0.0, 1.0), p.tendon_offset[k])
+    # Opposite tendons (0, 2 and 1, 3) are added pairwise first: float addition commutes, so a rod pulled
+    # by tendon 0 and its mirror image pulled by tendon 2 get the same sums bit for bit (a plain running
+    # sum rounds T0 + T1 + T2 and T2 + T1 + T0 differently once the tensions differ).
+    e3 = wp.vec3(0.0, 0.0, 1.0)
+    t0, t1, t2, t3 = tension[w, 0], tension[w, 1], tension[w, 2], tension[w, 3]
+    total = (t0 + t2) + (t1 + t3)
+    moment = (t0 * wp.cross(e3, p.tendon_offset[0]) + t2 * wp.cross(e3, p.tendon_offset[2])) + (
+        t1 * wp.cross(e3, p.tendon_offset[1]) + t3 * wp.cross(e3, p.tendon_offset[3])
+    )
     shear = p.shear_matrix[w % p.shear_matrix.shape[0]]
     bend = p.bend_matrix[w % p.bend_matrix.shape[0]]
     inertia_density = p.inertia_density[w % p.inertia_density.shape[0]]

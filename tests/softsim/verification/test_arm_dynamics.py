@@ -77,6 +77,32 @@ def test_energy_is_conserved_over_100_periods_without_damping():
     assert drift < 1e-3, f"energy drift {drift:.2e} over 100 periods"
 
 
+def test_energy_is_conserved_with_taut_tendons():
+    # The same symplectic bound with the tendons taut (pretension on, capstans held at zero) and a pluck
+    # small enough that none goes slack: the tendon energy 1/2 k_t (l - l_free)^2 is then smooth and the
+    # total must hold to a small fraction of the pluck's own energy. The tendon path is summed as its
+    # deviation from the rod's length; summed as the whole 0.3 m path (a 3e-8 m float32 quantum,
+    # 6e-4 N of tension) the error was 0.54 of the pluck's kinetic energy, measured here; now 7e-5.
+    config = RodArmConfig(gravity=(0.0, 0.0, 0.0))
+    model = Model.from_config(config, damping_constant=0.0)
+    control = model.control()
+    model.set_commands(control, np.zeros((1, 4)))
+    state = model.state()
+    s = np.linspace(0.0, config.length, model.node_count)
+    v = np.zeros((1, model.node_count, 3), np.float32)
+    v[0, :, 0] = 0.01 * first_mode_shape(s, config.length)  # 10 mm/s at the tip
+    state.node_velocity.assign(v)
+    solver = Solver(model)
+    start = energy(model, state)
+    e0, pluck = start["total"][0], start["kinetic"][0]
+    errors = []
+    for _ in range(20):
+        state = relax(model, solver, state, control, config.default_dt, seconds=1.0 / config.first_bending_frequency)
+        assert (state.tendon_tension.numpy() > 0.0).all(), "a tendon went slack: not the smooth case"
+        errors.append(abs(energy(model, state)["total"][0] - e0))
+    assert max(errors) < 1e-3 * pluck, f"energy error {max(errors):.2e} J against a {pluck:.2e} J pluck"
+
+
 def axial_bending_drift(config, dt_fraction, periods=10):
     """Largest |E / E0 - 1| over ``periods`` first-mode periods of an undamped rod that bends (0.5 m/s at the
     tip) and vibrates axially (2 m/s at the tip, about 8 % strain amplitude) at once."""

@@ -90,6 +90,20 @@ def test_two_opposite_tendons_only_shorten_the_rod():
     np.testing.assert_allclose(shortening, expected, rtol=1e-3)
 
 
+@pytest.mark.parametrize("element_count", [20, 40, 80])
+def test_straight_rod_carries_the_pretension(element_count):
+    # The free length is set so that the straight rod, compressed by its four tendons, carries exactly
+    # the pretension (models.md 1.3): T = k_t (l - l_free) = T_pre in the model's initial state. Measured
+    # 4e-6 to 1.1e-5 N off; a float32 sum of the whole 0.3 m path gave 8e-4 to 2e-3 N.
+    config = RodArmConfig(gravity=(0.0, 0.0, 0.0), element_count=element_count)
+    model = Model.from_config(config, damping_constant=0.0)
+    control = model.control()
+    model.set_commands(control, np.zeros((1, 4)))
+    a, b = model.state(), model.state()
+    Solver(model).step(model, a, b, control, config.default_dt, 1)
+    np.testing.assert_allclose(b.tendon_tension.numpy()[0], config.tendon_pretension, rtol=0.0, atol=1e-4)
+
+
 def test_axial_stretch_matches_fl_over_ea():
     # delta = F L / EA, exact for the discrete rod since n = EA (e - 1) (models.md 1.7.3). Critical
     # damping of the first axial mode (f = c / 4L).
