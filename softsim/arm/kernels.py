@@ -224,16 +224,14 @@ def strain_at(
 ):
     for j in range(begin, end):
         # Shear/stretch strain sigma = e Q t - e3 = Q (x_{j+1} - x_j) / l0 - e3 [G18 eq. 2.9], formed in
-        # float64 from float64 positions and frames.
+        # float64 from float64 positions and frames, the subtraction of e3 included (in float32 it would
+        # cancel to a 6e-8 quantum, 2e-10 m per element on the tendon path).
         d = x[w, j + 1] - x[w, j]
         length = wp.length(d)
         l0 = p.rest_length[j]
         e = float(length) / l0
         s.dilatation[w, j] = e
-        # (the subtraction of e3 too: in float32 it would cancel to a 6e-8 quantum, 2e-10 m per element
-        # on the tendon path)
-        l0d = wp.float64(l0)
-        s.shear_strain[w, j] = wp.vec3(wp.quat_rotate_inv(q[w, j], d) / l0d - wp.vec3d(0.0, 0.0, 1.0))
+        s.shear_strain[w, j] = wp.vec3(wp.quat_rotate_inv(q[w, j], d) / wp.float64(l0) - wp.vec3d(0.0, 0.0, 1.0))
         s.dilatation_rate[w, j] = wp.dot(wp.vec3(d / length), v[w, j + 1] - v[w, j]) / l0
         # Curvature at Voronoi j: rotation vector of Q_{j-1} -> Q_j over D0_j [G18 eq. 2.11]; the ghost
         # element j - 1 = -1 is the clamp frame, its Voronoi domain is the first half element.

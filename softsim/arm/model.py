@@ -173,13 +173,12 @@ class Model:
         p.tendon_slack = wp.array(slack.astype(np.float32), dtype=float, device=device)
         # Path length of each tendon on the straight rod at equilibrium under its own pretension: the four
         # tendons compress the rod by sum T_pre / EA (shared geometry, so the shared config values set it).
-        compression = TENDON_COUNT * config.tendon_pretension / config.shear_matrix[2]
-        p.rest_path_length = float(rest_length.sum()) * (1.0 - compression)
+        rest_path = float(rest_length.sum()) * (1.0 - TENDON_COUNT * config.tendon_pretension / config.shear_matrix[2])
+        p.rest_path_length = rest_path
         # The same less the rod's rest length as the kernels add it up (their float32 l0_j, here in
         # float64): the kernels sum the path's deviation from that length, whose float32 quantum is ~1e-10 m
         # where the whole 0.3 m path's is 3e-8 m.
-        kernel_length = float(rest_length.astype(np.float32).astype(np.float64).sum())
-        p.rest_path_offset = float(rest_length.sum()) * (1.0 - compression) - kernel_length
+        p.rest_path_offset = rest_path - float(rest_length.astype(np.float32).astype(np.float64).sum())
         p.capstan_radius = config.capstan_radius
         p.capstan_rate_limit = config.capstan_rate_limit
         p.capstan_accel_limit = config.capstan_accel_limit
