@@ -330,7 +330,7 @@ def test_a_period_replayed_as_a_cuda_graph_decides_as_the_eager_one(eps, safety)
     replays the episode."""
     model, _, eager = _controller(seed=2, eps=np.full(H, eps), device="cuda", safety=safety)
     _, _, graphed = _controller(seed=2, eps=np.full(H, eps), device="cuda", safety=safety, cuda_graph=True)
-    A, B = np.asarray(model.A.cpu()), np.asarray(model.B.cpu())
+    A, B = np.asarray(model.A), np.asarray(model.B)
 
     def episode(steps=40):
         for c in (eager, graphed):
