@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # Runs every benchmark and the CUDA tests on cuda:0, writing logs and JSON lines into OUTDIR
 # (benchmarks first: each has its own time limit, and the whole fits a 10-minute slot).
-#   usage: bash benchmarks/run_gpu.sh OUTDIR [rod|others|tests|all|quick|min]   (default all)
+#   usage: bash benchmarks/run_gpu.sh OUTDIR [rod|others|tests|all|quick|min|diag]   (default all)
 # quick: the controller latencies without the tile kernel, the rod at 1024-65536 worlds, then (once the tile
 # kernels are built) the controller with them, the arm, controller and tile CUDA tests and the rollout
 # alone (at most about 7 minutes; with WARP_CACHE_PATH naming a cache benchmarks/prebuild_cuda_cache.py
 # filled, nothing is built).
 set -uo pipefail
-out=${1:?usage: run_gpu.sh OUTDIR [rod|others|tests|all|quick|min]}
+out=${1:?usage: run_gpu.sh OUTDIR [rod|others|tests|all|quick|min|diag]}
 part=${2:-all}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
@@ -16,7 +16,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 # NVRTC takes about two minutes for the fish module (tests/softsim/test_cuda_codegen.py), which would
 # otherwise eat into the fish benchmark's and the tests' time limits.
 modules=softsim.arm.kernels
-[[ $part == quick || $part == min ]] || modules="$modules softsim.fish.kernels softsim.cockroach.kernels"
+[[ $part == quick || $part == min || $part == diag ]] || modules="$modules softsim.fish.kernels softsim.cockroach.kernels"
 for m in $modules; do
   python -c "import importlib, warp as wp; wp.config.quiet = True; wp.init(); \
 wp.compile_aot_module(importlib.import_module('$m'), device='cuda:0')" >"$out/compile_${m//./_}.log" 2>&1 &
@@ -63,6 +63,17 @@ if [[ $part == min ]]; then  # the two open goals first, for a short slot (about
     --max-wait 2 --tile 8x64 8x128 16x128 2>&1 | tee "$out/controller_tile_gpu.jsonl"
   timeout 80 python -m pytest -m gpu -q -rf --durations=8 tests/control/test_controller.py \
     tests/control/test_tile_rollout.py tests/softsim/test_arm_gpu.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 40
+fi
+if [[ $part == diag ]]; then  # where the controller step's time goes, the rod repeated, every CUDA test
+  timeout 100 python benchmarks/controller_profile.py --K 1024 --tile 8x128 8x256 8x128:scalar 8x256:scalar \
+    --steps 20 2>&1 | tee "$out/controller_profile.jsonl" | grep '^{'
+  timeout 60 python benchmarks/node_rollout.py --device cuda:0 --K 1024 --repeats 30 \
+    --tile 8x128 8x256 8x128:scalar 8x256:scalar 2>&1 | tee "$out/node_rollout_diag.jsonl" | grep '^{'
+  for r in 1 2 3; do
+    timeout 40 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 1 --worlds 4096 \
+      --modes staged 2>&1 | grep '^{'
+  done | tee "$out/rod_repeat.jsonl"
+  timeout 200 python -m pytest -m gpu -q -rf --durations=8 tests 2>&1 | tee "$out/gpu_tests_all.log" | tail -n 25
 fi
 if [[ $part == rod || $part == all ]]; then
   timeout 90 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.2 2>&1 | tee "$out/rod_gpu.jsonl"

@@ -1,0 +1,115 @@
+"""Where one GenericController step's time goes on CUDA: device kernels, gaps between them, and the host.
+
+For each (K, variant) of ``controller_latency.py`` asked for, the script steps the controller (same model,
+cost and filter) a few times untimed, then ``--steps`` times under ``torch.profiler`` (CPU and CUDA
+activity), and prints one JSON line with, per step (medians):
+
+- ``step_ms``: the wall time of ``GenericController.step``;
+- ``kernel_ms`` and ``kernels``: the summed duration and the count of the device kernels and copies it ran
+  (graph-replayed ones included);
+- ``device_span_ms``: first kernel start to last kernel end (``span - kernel`` is the device idle in
+  between: launch latency and dependencies);
+- ``top``: the kernels with the largest share of ``kernel_ms`` (name shortened, ms per step, count per
+  step).
+
+It is a diagnosis tool for the latency goal (docs/controller.md, "Latency on a GPU"); the figures to compare
+with pytorch_mppi come from ``controller_latency.py``.
+
+Usage::
+
+    python benchmarks/controller_profile.py --K 1024 --tile 8x128 8x256 --steps 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
+
+from controller_latency import STATE_DIM, neural_ode, ours  # noqa: E402 (beside this script)
+from node_rollout import tile_setting  # noqa: E402
+
+
+def _variants(model, device, K, H, tiles):
+    out = {"ours+graph": ours(model, device, K, H, graph_period=True)}
+    for tile in tiles:
+        rows, threads, mathdx = tile
+        label = f"{rows}x{threads}{'' if mathdx else ':scalar'}"
+        out[f"ours+tile({label})+graph"] = ours(model, device, K, H, rollout="tile", graph_period=True, tile=tile)
+    return out
+
+
+def profile_variant(ctrl, device: str, steps: int, warmup: int) -> dict:
+    """Profile ``steps`` controller steps after ``warmup`` untimed ones (module docstring)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    x = np.zeros(STATE_DIM)
+    for _ in range(warmup):
+        ctrl.step(x)
+    torch.cuda.synchronize(device)
+    walls = []
+    with profile(activities=[ProfilerActivity.CPU, ProfilerActivity.CUDA]) as prof:
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            ctrl.step(x)
+            walls.append((time.perf_counter() - t0) * 1e3)
+    device_events = [
+        e
+        for e in prof.events()
+        if e.device_type == torch.autograd.DeviceType.CUDA and getattr(e, "time_range", None) is not None
+    ]
+    device_events.sort(key=lambda e: e.time_range.start)
+    # every step runs the same device work, so the sorted events fall into ``steps`` equal runs
+    per = len(device_events) // steps
+    groups = [device_events[i * per : (i + 1) * per] for i in range(steps)] if per else []
+    kernel_ms = [sum(e.time_range.elapsed_us() for e in g) / 1e3 for g in groups]
+    span_ms = [(max(e.time_range.end for e in g) - g[0].time_range.start) / 1e3 for g in groups if g]
+    by_name = collections.defaultdict(lambda: [0.0, 0])
+    for e in device_events:
+        by_name[e.name][0] += e.time_range.elapsed_us() / 1e3 / steps
+        by_name[e.name][1] += 1 / steps
+    top = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:12]
+    return {
+        "step_ms": round(statistics.median(walls), 4),
+        "kernel_ms": round(statistics.median(kernel_ms), 4),
+        "device_span_ms": round(statistics.median(span_ms), 4),
+        "kernels": round(len(device_events) / steps, 1),
+        "top": [[name[:80], round(ms, 4), round(count, 1)] for name, (ms, count) in top],
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--K", type=int, nargs="+", default=[1024], help="sample counts")
+    parser.add_argument("--H", type=int, default=20, help="horizon [periods]")
+    parser.add_argument("--steps", type=int, default=20, help="profiled steps per variant")
+    parser.add_argument("--warmup", type=int, default=5, help="untimed steps per variant first")
+    parser.add_argument("--device", default="cuda:0")
+    parser.add_argument("--tile", type=tile_setting, nargs="*", default=[(8, 128, True)], metavar="ROWSxTHREADS")
+    args = parser.parse_args(argv)
+    if not torch.device(args.device).type == "cuda":
+        parser.error("controller_profile.py profiles CUDA steps; pass a CUDA --device")
+    model, source = neural_ode(args.device)
+    for K in args.K:
+        for name, ctrl in _variants(model, args.device, K, args.H, args.tile).items():
+            row = {"benchmark": "controller_profile", "device_name": torch.cuda.get_device_name(args.device)}
+            row |= {"variant": name, "K": K, "H": args.H, "model": source}
+            try:
+                row |= profile_variant(ctrl, args.device, args.steps, args.warmup)
+            except Exception as error:  # noqa: BLE001 (a variant that cannot run on this card is reported)
+                row["error"] = f"{type(error).__name__}: {error}"[:500]
+            print(json.dumps(row), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
