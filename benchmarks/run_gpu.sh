@@ -65,6 +65,7 @@ if [[ $part == min ]]; then  # the two open goals first, for a short slot (about
     tests/control/test_tile_rollout.py tests/softsim/test_arm_gpu.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 40
 fi
 if [[ $part == diag ]]; then  # where the controller step's time goes, the rod repeated, every CUDA test
+  { python -c "import triton; print('triton', triton.__version__)"; command -v gcc cc nvcc; } 2>&1 | tee "$out/tools.txt"
   timeout 100 python benchmarks/controller_profile.py --K 1024 --tile 8x128 8x256 8x128:scalar 8x256:scalar \
     --steps 20 2>&1 | tee "$out/controller_profile.jsonl" | grep '^{'
   timeout 60 python benchmarks/node_rollout.py --device cuda:0 --K 1024 --repeats 30 \
@@ -73,6 +74,8 @@ if [[ $part == diag ]]; then  # where the controller step's time goes, the rod r
     timeout 40 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 1 --worlds 4096 \
       --modes staged 2>&1 | grep '^{'
   done | tee "$out/rod_repeat.jsonl"
+  timeout 100 python benchmarks/controller_latency.py --devices cuda:0 --K 1024 --steps 30 --warmup 5 --max-wait 2 \
+    --tile 8x128 8x256 8x256:scalar 2>&1 | tee "$out/controller_diag.jsonl" | grep '^{' | cut -c1-300
   timeout 200 python -m pytest -m gpu -q -rf --durations=8 tests 2>&1 | tee "$out/gpu_tests_all.log" | tail -n 25
 fi
 if [[ $part == rod || $part == all ]]; then
