@@ -129,6 +129,7 @@ class GenericController:
         self.synchronize_timings = bool(synchronize_timings)
         self.mean_from_admissible = bool(mean_from_admissible)
         self._cuda = torch.device(sampler.device).type == "cuda"
+        self._host_dtype = torch.empty(0, dtype=sampler.dtype).numpy().dtype  # the sampler's, as numpy's
         self.cuda_graph = bool(cuda_graph)
         if self.cuda_graph:
             _check_capturable(self)
@@ -154,14 +155,16 @@ class GenericController:
     def _state(self, obs_state) -> torch.Tensor:
         """The observed state as a CPU tensor of the sampler's dtype, checked (no device round trip)."""
         n = self.model.state_dim
-        x = torch.as_tensor(obs_state).detach().to("cpu", self.sampler.dtype)
-        if x.shape != (n,):
-            raise ValueError(f"obs_state must have shape ({n},), got {tuple(x.shape)}")
-        finite = torch.isfinite(x)
-        if not bool(finite.all()):
-            i = int(torch.nonzero(~finite)[0])
-            raise ValueError(f"obs_state[{i}] = {float(x[i])} is not finite")
-        return x
+        if isinstance(obs_state, torch.Tensor):
+            a = obs_state.detach().to("cpu", torch.float64).numpy()
+        else:  # numpy checks a ten-vector several times faster than torch
+            a = np.asarray(obs_state, dtype=np.float64)
+        if a.shape != (n,):
+            raise ValueError(f"obs_state must have shape ({n},), got {tuple(a.shape)}")
+        if not np.isfinite(a).all():
+            i = int(np.flatnonzero(~np.isfinite(a))[0])
+            raise ValueError(f"obs_state[{i}] = {float(a[i])} is not finite")
+        return torch.from_numpy(a.astype(self._host_dtype))
 
     def _mark(self, t_prev: float) -> tuple[float, float]:
         if self._cuda and self.synchronize_timings:
@@ -234,28 +237,46 @@ class GenericController:
         captured = self._graphs[key]
         if captured is None:
             captured = self._graphs[key] = self._capture()
-        captured.x0.copy_(x_host)
-        captured.step.fill_(self.step_index)
-        if captured.mismatch is not None:
-            captured.mismatch.fill_(float(self.safety_filter.mismatch))
+        # the period's inputs in one pinned buffer and one asynchronous copy: state, index, mismatch
+        n, inputs = self.model.state_dim, captured.inputs_host.numpy()
+        inputs[:n] = x_host.numpy()
+        inputs[n] = self.step_index
+        inputs[n + 1] = float(self.safety_filter.mismatch) if captured.takes_mismatch else 0.0
+        captured.inputs.copy_(captured.inputs_host, non_blocking=True)
         captured.graph.replay()
         period = captured.period
-        return _Period(pending=period.pending, undo=period.undo, host=period.host.cpu().numpy(), sizes=period.sizes)
+        captured.readback_host.copy_(period.host, non_blocking=True)
+        torch.cuda.current_stream(captured.inputs.device).synchronize()
+        host = captured.readback_host.numpy().copy()  # the buffers are the next period's too
+        return _Period(pending=period.pending, undo=period.undo, host=host, sizes=period.sizes)
 
     def _capture(self) -> _Captured:
         sampler, device = self.sampler, torch.device(self.sampler.device)
-        x0 = torch.zeros(self.model.state_dim, dtype=sampler.dtype, device=device)
-        step = torch.zeros((), dtype=torch.long, device=device)
+        n = self.model.state_dim
         takes_mismatch = (
             self.safety_filter is not None and "mismatch" in inspect.signature(self.safety_filter.decide).parameters
         )
-        mismatch = torch.zeros((), dtype=sampler.dtype, device=device) if takes_mismatch else None
+        # float64 holds the state (of the sampler's dtype), the period index (below 2**53) and the
+        # mismatch exactly; the graph converts them as the eager period's host-to-device copies would
+        inputs = torch.zeros(n + 2, dtype=torch.float64, device=device)
+        inputs_host = torch.zeros(n + 2, dtype=torch.float64, pin_memory=True)
         graph = torch.cuda.CUDAGraph()
         graph.register_generator_state(sampler.generator)
         torch.cuda.synchronize(device)
         with torch.cuda.graph(graph):
+            x0 = inputs[:n].to(sampler.dtype)
+            step = inputs[n].to(torch.long)
+            mismatch = inputs[n + 1].to(sampler.dtype) if takes_mismatch else None
             period = self._enqueue(x0, step, mismatch, lambda _stage: None)
-        return _Captured(graph=graph, x0=x0, step=step, mismatch=mismatch, period=period)
+        readback_host = torch.empty(period.host.shape, dtype=period.host.dtype, pin_memory=True)
+        return _Captured(
+            graph=graph,
+            inputs=inputs,
+            inputs_host=inputs_host,
+            takes_mismatch=takes_mismatch,
+            readback_host=readback_host,
+            period=period,
+        )
 
     # ------------------------------------------------------------------------------------------ one period
     def _enqueue(self, x0: torch.Tensor, step, mismatch, mark) -> _Period:
@@ -362,12 +383,16 @@ class _Period:
 
 @dataclass
 class _Captured:
-    """One captured period: the graph, the buffers it reads (state, step, mismatch) and what it writes."""
+    """One captured period: the graph, the buffers it reads and the pinned host buffers around it."""
 
     graph: torch.cuda.CUDAGraph
-    x0: torch.Tensor
-    step: torch.Tensor
-    mismatch: torch.Tensor | None
+    inputs: torch.Tensor
+    """``(n + 2,)`` float64 on the device: the observed state, the period index and ``delta_hat``."""
+    inputs_host: torch.Tensor
+    """Their pinned host copy, written each period and copied in before the replay."""
+    takes_mismatch: bool
+    readback_host: torch.Tensor
+    """Pinned host buffer the period's read-back is copied into."""
     period: _Period
 
 

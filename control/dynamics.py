@@ -47,4 +47,14 @@ def parameter_versions(model) -> tuple:
         model = model.model
     if not isinstance(model, torch.nn.Module):
         return ()
-    return tuple((t.data_ptr(), t._version) for t in (*model.parameters(), *model.buffers()))
+    # The module tree's own dicts, walked directly: ``parameters()`` and ``buffers()`` build prefixed names
+    # and memo sets, several times the cost of reading the counters (a controller asks every period).
+    key, seen, stack = [], set(), [model]
+    while stack:
+        module = stack.pop()
+        for t in (*module._parameters.values(), *module._buffers.values()):
+            if t is not None and id(t) not in seen:
+                seen.add(id(t))
+                key.append((t.data_ptr(), t._version))
+        stack.extend(reversed([m for m in module._modules.values() if m is not None]))
+    return tuple(key)

@@ -730,13 +730,12 @@ class AdaptiveCBF:
         Raises:
             ValueError: on mismatched shapes or non-finite values.
         """
-        xo = torch.as_tensor(observed_state, dtype=torch.float64).reshape(-1)
-        xp = torch.as_tensor(predicted_state, dtype=torch.float64).reshape(-1)
+        xo, xp = _host_vector(observed_state), _host_vector(predicted_state)  # numpy: a few us, not tens
         if xo.shape != xp.shape:
             raise ValueError(f"observed {tuple(xo.shape)} and predicted {tuple(xp.shape)} states differ in shape")
-        if not (torch.isfinite(xo).all() and torch.isfinite(xp).all()):
+        if not (np.isfinite(xo).all() and np.isfinite(xp).all()):
             raise ValueError("observed and predicted states must be finite")
-        err = float((xo - xp).norm())
+        err = float(torch.from_numpy(xo - xp).norm())  # torch's norm, to the last bit as before
         self.last_error = err
         if self.adaptive:
             excess = max(0.0, err - float(self.eps[0]))
@@ -745,3 +744,10 @@ class AdaptiveCBF:
             else:
                 self.mismatch -= self.adapt_rate * (self.mismatch - excess)
         return err
+
+
+def _host_vector(v) -> np.ndarray:
+    """``v`` (numpy, a list or a tensor on any device) as a flat float64 numpy array."""
+    if isinstance(v, torch.Tensor):
+        return v.detach().to("cpu", torch.float64).numpy().reshape(-1)
+    return np.asarray(v, dtype=np.float64).reshape(-1)
