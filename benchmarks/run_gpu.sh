@@ -24,6 +24,7 @@ done
 # the tile-rollout kernels the rollout and controller benchmarks use, one process per setting (a cuBLASDx
 # build is 1-4 minutes of single-threaded LTO)
 tiles="8x64 8x128 8x256 16x128"
+[[ $part == diag ]] && tiles="8x128 8x256 8x512 16x256"
 tile_pids=()
 for t in $tiles; do
   python -c "import torch; from control.node import NeuralODE; from control.tile_rollout import TileRollout; \
@@ -66,7 +67,7 @@ if [[ $part == min ]]; then  # the two open goals first, for a short slot (about
 fi
 if [[ $part == diag ]]; then  # where the controller step's time goes, the rod repeated, every CUDA test
   { python -c "import triton; print('triton', triton.__version__)"; command -v gcc cc nvcc; } 2>&1 | tee "$out/tools.txt"
-  timeout 100 python benchmarks/controller_profile.py --K 1024 --tile 8x128 8x256 8x128:scalar 8x256:scalar \
+  timeout 100 python benchmarks/controller_profile.py --K 1024 --tile 8x128 8x256 8x512 16x256 8x256:scalar \
     --steps 20 2>&1 | tee "$out/controller_profile.jsonl" | grep '^{'
   timeout 60 python benchmarks/node_rollout.py --device cuda:0 --K 1024 --repeats 30 \
     --tile 8x128 8x256 8x128:scalar 8x256:scalar 2>&1 | tee "$out/node_rollout_diag.jsonl" | grep '^{'
@@ -74,8 +75,8 @@ if [[ $part == diag ]]; then  # where the controller step's time goes, the rod r
     timeout 40 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 1 --worlds 4096 \
       --modes staged 2>&1 | grep '^{'
   done | tee "$out/rod_repeat.jsonl"
-  timeout 100 python benchmarks/controller_latency.py --devices cuda:0 --K 1024 --steps 30 --warmup 5 --max-wait 2 \
-    --tile 8x128 8x256 8x256:scalar 2>&1 | tee "$out/controller_diag.jsonl" | grep '^{' | cut -c1-300
+  timeout 120 python benchmarks/controller_latency.py --devices cuda:0 --K 1024 256 4096 --steps 20 --warmup 5 \
+    --max-wait 2 --tile 8x128 8x256 8x512 16x256 2>&1 | tee "$out/controller_diag.jsonl" | grep '^{' | cut -c1-300
   timeout 200 python -m pytest -m gpu -q -rf --durations=8 tests 2>&1 | tee "$out/gpu_tests_all.log" | tail -n 25
 fi
 if [[ $part == rod || $part == all ]]; then

@@ -596,7 +596,10 @@ class AdaptiveCBF:
             (K,) bool mask. NaN predictions are never admissible.
         """
         self._check(x0, X, U)
-        steps = step + 1 + torch.arange(self.horizon, device=X.device)
+        key = ("ahead", X.device)
+        if key not in self._cache:  # 1..H, made once: a period then adds the index in one operation
+            self._cache[key] = torch.arange(1, self.horizon + 1, device=X.device)
+        steps = step + self._cache[key]
         h0 = self.safe_set.h(x0, step=step)
         hX = self.safe_set.h(X, step=steps)
         decay = self._t("decay", self._decay, X)
