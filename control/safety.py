@@ -12,6 +12,7 @@ condition, the selection rule and how they map to the paper's Phi, Pi and theta-
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -656,51 +657,42 @@ class AdaptiveCBF:
         if self.distance_weight is not None:
             diff = diff * self._t("w", self.distance_weight, X)
         dist2 = diff.square().sum((1, 2))
-        inf = torch.full_like(dist2, math.inf)
-        nearest = torch.argmin(torch.where(adm, dist2, inf))
+        nearest = torch.argmin(torch.where(adm, dist2, math.inf))  # a scalar: no tensor of infinities made
         if self.fallback_tolerance > 0.0:  # the nearest of the nearly least unsafe
-            least_unsafe = torch.argmin(torch.where(min_h >= min_h.amax() - self.fallback_tolerance, dist2, inf))
+            least_unsafe = torch.argmin(torch.where(min_h >= min_h.amax() - self.fallback_tolerance, dist2, math.inf))
         else:
             least_unsafe = torch.argmax(min_h)
         idx = torch.where(optimum_ok, opt, torch.where(any_ok, nearest, least_unsafe))
-        fallback = ~any_ok
-        # the step is read back too, so a replayed period logs its own (a fill, not a host-to-device copy)
+        # One float64 read-back built from two stacks (the integers, then the values), not one conversion
+        # per entry: each is a kernel on a GPU. No admissible candidate means a fallback, so the count
+        # stands for the flag. The period index is read back too, so a replayed period logs its own.
         if isinstance(step, torch.Tensor):
-            step_value = step
+            step_value = step.to(torch.long).reshape(())
         else:
-            step_value = torch.full((), float(step), dtype=torch.float64, device=X.device)
-        readback = torch.stack(
-            [
-                v.to(torch.float64)
-                for v in (
-                    idx,
-                    opt,
-                    fallback,
-                    adm.sum(),
-                    select(slack, opt).amin(),
-                    select(min_h, opt),
-                    select(min_h, idx),
-                    select(dist2, idx).sqrt(),
-                    h0,
-                    step_value,
-                )
-            ]
+            step_value = torch.full((), int(step), dtype=torch.long, device=X.device)
+        ints = [idx, opt, adm.sum(), step_value]
+        floats = [select(slack, opt).amin(), select(min_h, opt), select(min_h, idx), select(dist2, idx).sqrt(), h0]
+        dtype = functools.reduce(torch.promote_types, [v.dtype for v in floats])
+        readback = torch.cat(
+            [torch.stack(ints).to(torch.float64), torch.stack([v.to(dtype) for v in floats]).to(torch.float64)]
         )
+        f = len(ints)  # where the values start
 
         def finish(values) -> FilterDecision:
-            i, o, fb = int(values[0]), int(values[1]), bool(values[2])
+            i, o, count = int(values[0]), int(values[1]), int(values[2])
+            fb = count == 0
             record = None
             if i != o or fb:
                 record = Intervention(
-                    step=int(values[9]),
+                    step=int(values[3]),
                     optimum_index=o,
                     chosen_index=i,
                     fallback=fb,
-                    admissible_count=int(values[3]),
-                    optimum_slack=float(values[4]),
-                    optimum_min_h=float(values[5]),
-                    chosen_min_h=float(values[6]),
-                    distance=float(values[7]),
+                    admissible_count=count,
+                    optimum_slack=float(values[f]),
+                    optimum_min_h=float(values[f + 1]),
+                    chosen_min_h=float(values[f + 2]),
+                    distance=float(values[f + 3]),
                     mismatch=float(self.mismatch),
                 )
                 self.interventions.append(record)
@@ -708,8 +700,8 @@ class AdaptiveCBF:
                 index=i,
                 intervened=i != o,
                 fallback=fb,
-                min_h=float(values[6]),
-                h_now=float(values[8]),
+                min_h=float(values[f + 2]),
+                h_now=float(values[f + 4]),
                 admissible=adm,
                 intervention=record,
             )

@@ -560,7 +560,7 @@ class SBMPC:
                 f"got {tuple(X.shape)} and {tuple(U.shape)}"
             )
         J = self.cost.running(X, U).sum(1) + self.cost.terminal(X[:, -1])
-        return torch.where(torch.isfinite(J), J, torch.full_like(J, math.inf))
+        return torch.where(torch.isfinite(J), J, math.inf)
 
     @staticmethod
     def optimum(costs: torch.Tensor) -> int:
@@ -595,8 +595,9 @@ class SBMPC:
             scaled_mean = (samples.mean / self._sigma_c**2).reshape(-1)
             S = S + self.lambda_ * (samples.continuous.flatten(1) @ scaled_mean)
         if admissible is not None:  # only the admissible ones count, when there are any
-            S = torch.where(admissible | ~admissible.any(), S, torch.full_like(S, math.inf))
-        return torch.softmax(-(S - S.min()) / self.lambda_, dim=0), torch.isfinite(S).any()
+            S = torch.where(admissible | ~admissible.any(), S, math.inf)
+        # (min S - S) is -(S - min S) to the bit (rounding is symmetric), one kernel fewer
+        return torch.softmax((S.min() - S) / self.lambda_, dim=0), torch.isfinite(S).any()
 
     @torch.inference_mode()
     def update(self, samples: Samples, costs: torch.Tensor, *, admissible=None, applied_action=None) -> torch.Tensor:
