@@ -96,7 +96,7 @@ class _LocalRK4MLP(torch.nn.Module):
         return torch.stack(out, 1)
 
 
-def ours(model, device, K, H, *, rollout: str = "torch", graph_period: bool = False, tile=(8, 64, True)):
+def ours(model, device, K, H, *, rollout: str = "torch", graph_period: bool = False, tile=(8, 256, False)):
     """GenericController = SBMPC + adaptive CBF (box on every state, a sphere on the tip) + mapping.
 
     ``rollout``: ``"torch"`` (the model's own rollout), ``"cuda_graph"`` (it, replayed as one CUDA graph)
@@ -207,7 +207,7 @@ def _percentiles(ms):
 
 
 def bench(
-    device: str, K: int, H: int, steps: int, warmup: int, idle: tuple[float, float], tiles=((8, 64, True),)
+    device: str, K: int, H: int, steps: int, warmup: int, idle: tuple[float, float], tiles=((8, 256, False),)
 ) -> list[dict]:
     model, source = neural_ode(device)
     variants = {"ours": ours(model, device, K, H)}
@@ -343,7 +343,7 @@ def main(argv=None) -> int:
         "--tile",
         type=lambda text: None if text == "none" else tile_setting(text),
         nargs="+",
-        default=[(8, 64, True)],
+        default=[(8, 256, False)],
         metavar="ROWSxTHREADS",
         help="TileRollout settings for the CUDA tile variants (candidates x threads per block[:scalar]); "
         "'none': no tile variants",

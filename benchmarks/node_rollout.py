@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     parser.add_argument("--K", type=int, nargs="+", default=[256, 1024, 4096])
     parser.add_argument("--H", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=50)
-    parser.add_argument("--tile", type=tile_setting, nargs="+", default=[(8, 64, True)], metavar="ROWSxTHREADS")
+    parser.add_argument("--tile", type=tile_setting, nargs="+", default=[(8, 256, False)], metavar="ROWSxTHREADS")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     cuda = device.type == "cuda"

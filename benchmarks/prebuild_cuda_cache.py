@@ -28,7 +28,7 @@ def main(argv=None) -> int:
         "--tile",
         type=tile_setting,
         nargs="*",
-        default=[(8, 64, True)],
+        default=[(8, 256, False)],
         metavar="ROWSxTHREADS",
         help="TileRollout settings",
     )

@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # Runs every benchmark and the CUDA tests on cuda:0, writing logs and JSON lines into OUTDIR
 # (benchmarks first: each has its own time limit, and the whole fits a 10-minute slot).
-#   usage: bash benchmarks/run_gpu.sh OUTDIR [rod|others|tests|all|quick|min|diag]   (default all)
+#   usage: bash benchmarks/run_gpu.sh OUTDIR [rod|others|tests|all|quick|min|diag|sweep]   (default all)
 # quick: the controller latencies without the tile kernel, the rod at 1024-65536 worlds, then (once the tile
 # kernels are built) the controller with them, the arm, controller and tile CUDA tests and the rollout
 # alone (at most about 7 minutes; with WARP_CACHE_PATH naming a cache benchmarks/prebuild_cuda_cache.py
 # filled, nothing is built).
 set -uo pipefail
-out=${1:?usage: run_gpu.sh OUTDIR [rod|others|tests|all|quick|min|diag]}
+out=${1:?usage: run_gpu.sh OUTDIR [rod|others|tests|all|quick|min|diag|sweep]}
 part=${2:-all}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
@@ -16,7 +16,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 # NVRTC takes about two minutes for the fish module (tests/softsim/test_cuda_codegen.py), which would
 # otherwise eat into the fish benchmark's and the tests' time limits.
 modules=softsim.arm.kernels
-[[ $part == quick || $part == min || $part == diag ]] || modules="$modules softsim.fish.kernels softsim.cockroach.kernels"
+[[ $part == quick || $part == min || $part == diag || $part == sweep ]] || modules="$modules softsim.fish.kernels softsim.cockroach.kernels"
 for m in $modules; do
   python -c "import importlib, warp as wp; wp.config.quiet = True; wp.init(); \
 wp.compile_aot_module(importlib.import_module('$m'), device='cuda:0')" >"$out/compile_${m//./_}.log" 2>&1 &
@@ -25,6 +25,7 @@ done
 # build is 1-4 minutes of single-threaded LTO)
 tiles="8x64 8x128 8x256 16x128"
 [[ $part == diag ]] && tiles="8x128 8x256 8x512 16x256"
+[[ $part == sweep ]] && tiles=""
 tile_pids=()
 for t in $tiles; do
   python -c "import torch; from control.node import NeuralODE; from control.tile_rollout import TileRollout; \
@@ -78,6 +79,16 @@ if [[ $part == diag ]]; then  # where the controller step's time goes, the rod r
   timeout 120 python benchmarks/controller_latency.py --devices cuda:0 --K 1024 256 4096 --steps 20 --warmup 5 \
     --max-wait 2 --tile 8x128 8x256 8x512 16x256 2>&1 | tee "$out/controller_diag.jsonl" | grep '^{' | cut -c1-300
   timeout 200 python -m pytest -m gpu -q -rf --durations=8 tests 2>&1 | tee "$out/gpu_tests_all.log" | tail -n 25
+fi
+if [[ $part == sweep ]]; then  # the scalar tile GEMM's settings (each builds in seconds), then the step with the best
+  sweep="8x64:scalar 8x96:scalar 8x128:scalar 8x192:scalar 8x256:scalar 16x64:scalar 16x128:scalar 16x256:scalar"
+  timeout 120 python benchmarks/node_rollout.py --device cuda:0 --K 1024 4096 --repeats 30 --tile $sweep \
+    2>&1 | tee "$out/node_sweep.jsonl" | grep '^{' | cut -c1-200
+  timeout 150 python benchmarks/controller_latency.py --devices cuda:0 --K 1024 256 4096 --steps 30 --warmup 5 \
+    --max-wait 2 --tile 8x64:scalar 8x256:scalar 16x128:scalar 2>&1 | tee "$out/controller_sweep.jsonl" | grep '^{' | cut -c1-400
+  timeout 60 python benchmarks/controller_profile.py --K 1024 --tile 8x256:scalar --steps 20 2>&1 \
+    | tee "$out/controller_profile.jsonl" | grep '^{'
+  timeout 100 python -m pytest -m gpu -q -rf tests/control 2>&1 | tee "$out/gpu_tests.log" | tail -n 15
 fi
 if [[ $part == rod || $part == all ]]; then
   timeout 90 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.2 2>&1 | tee "$out/rod_gpu.jsonl"

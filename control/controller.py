@@ -8,6 +8,7 @@ Every call returns the action and a :class:`StepRecord` with the decision and pe
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import math
 import time
@@ -131,6 +132,8 @@ class GenericController:
         self._cuda = torch.device(sampler.device).type == "cuda"
         self._host_dtype = torch.empty(0, dtype=sampler.dtype).numpy().dtype  # the sampler's, as numpy's
         self.cuda_graph = bool(cuda_graph)
+        self._filter_ahead = _evaluates_ahead(safety_filter)
+        self._side_stream = None  # the captured period's second stream, made at the first capture
         if self.cuda_graph:
             _check_capturable(self)
         self._graphs: dict | None = {} if self.cuda_graph else None
@@ -263,11 +266,13 @@ class GenericController:
         graph = torch.cuda.CUDAGraph()
         graph.register_generator_state(sampler.generator)
         torch.cuda.synchronize(device)
+        if self._side_stream is None:
+            self._side_stream = torch.cuda.Stream(device)
         with torch.cuda.graph(graph):
             x0 = inputs[:n].to(sampler.dtype)
             step = inputs[n].to(torch.long)
             mismatch = inputs[n + 1].to(sampler.dtype) if takes_mismatch else None
-            period = self._enqueue(x0, step, mismatch, lambda _stage: None)
+            period = self._enqueue(x0, step, mismatch, lambda _stage: None, side=self._side_stream)
         readback_host = torch.empty(period.host.shape, dtype=period.host.dtype, pin_memory=True)
         return _Captured(
             graph=graph,
@@ -279,15 +284,23 @@ class GenericController:
         )
 
     # ------------------------------------------------------------------------------------------ one period
-    def _enqueue(self, x0: torch.Tensor, step, mismatch, mark) -> _Period:
+    def _enqueue(self, x0: torch.Tensor, step, mismatch, mark, side=None) -> _Period:
         """Queue one period's device work (sample .. update) and the tensor of its one read-back.
 
         ``step`` and ``mismatch`` are an int and ``None`` when run eagerly, 0-d device tensors when captured
-        into a CUDA graph; ``mark(stage)`` closes the timing of each stage.
+        into a CUDA graph; ``mark(stage)`` closes the timing of each stage. ``side``: a second CUDA stream
+        (while capturing) for the work that does not wait for the rollout or the cost: the sample counts and
+        the filter's bound beside the rollout, the filter's evaluation beside the cost. The kernels are the
+        same either way, so are the results.
         """
         sampler, K = self.sampler, self.sampler.samples
+        flt = self.safety_filter
+        extra = {} if mismatch is None else {"mismatch": mismatch}
         samples = sampler.sample()
         U = samples.actions
+        with _beside(side, x0, samples.clipped, samples.rate_limited, step, mismatch):
+            counts = [samples.clipped.sum(), samples.rate_limited.sum()]
+            bound = flt.bound(x0, step=step, **extra) if self._filter_ahead else None
         mark("sample_ms")
 
         X = self.model.rollout(x0.expand(K, -1), U)
@@ -296,21 +309,26 @@ class GenericController:
             raise ValueError(f"model.rollout returned shape {tuple(X.shape)}, expected {expected}")
         mark("rollout_ms")
 
+        evaluated = None
+        if self._filter_ahead:
+            with _beside(side, X, U):
+                evaluated = flt.evaluate(x0, X, U, step=step, bound=bound, **extra)
         costs = sampler.evaluate(X, U)
         if getattr(sampler, "optimum", SBMPC.optimum) is SBMPC.optimum:
             opt = torch.argmin(costs)  # SBMPC.optimum without the host round trip
         else:  # a sampler's own choice of optimum is honoured, at the cost of a round trip
             opt = torch.tensor(int(sampler.optimum(costs)), device=costs.device)
+        _join(side, *counts, *(evaluated or ()))
         mark("cost_ms")
 
-        decide = self.safety_filter.decide if _prefers(self.safety_filter, "decide", "filter") else None
-        if self.safety_filter is None:
+        decide = flt.decide if _prefers(flt, "decide", "filter") else None
+        if flt is None:
             pending = PendingDecision(opt, None, opt.to(torch.float64).reshape(1), _unfiltered)
         elif decide is not None:
-            extra = {} if mismatch is None else {"mismatch": mismatch}
-            pending = decide(x0, X, U, opt, step=step, **extra)
+            ahead = {} if evaluated is None else {"evaluated": evaluated}
+            pending = decide(x0, X, U, opt, step=step, **extra, **ahead)
         else:  # a filter with only ``filter``: decided on the host
-            decided = self.safety_filter.filter(x0, X, U, int(opt), step=step)
+            decided = flt.filter(x0, X, U, int(opt), step=step)
             index = torch.tensor(decided.index, device=X.device)
             pending = PendingDecision(index, decided.admissible, index.to(torch.float64).reshape(1), lambda _v: decided)
         mark("filter_ms")
@@ -329,7 +347,7 @@ class GenericController:
         host = torch.cat(
             [
                 pending.readback,
-                torch.stack([opt, finite, samples.clipped.sum(), samples.rate_limited.sum()]).to(torch.float64),
+                torch.stack([opt, finite, *counts]).to(torch.float64),
                 torch.stack([select(costs, pending.index), select(costs, opt)]).to(torch.float64),
                 u.to(torch.float64),
                 predicted.to(torch.float64),
@@ -429,6 +447,49 @@ def _prefers(obj, deferred: str, plain: str) -> bool:
         if deferred in names or plain in names:
             return deferred in names
     return False
+
+
+def _evaluates_ahead(flt) -> bool:
+    """Whether the filter takes its evaluation made ahead: ``bound``, ``evaluate(bound=)`` and
+    ``decide(evaluated=)`` (an :class:`~control.safety.AdaptiveCBF`), asked through ``decide``."""
+    if flt is None or not _prefers(flt, "decide", "filter") or not callable(getattr(flt, "bound", None)):
+        return False
+    try:
+        return (
+            "bound" in inspect.signature(flt.evaluate).parameters
+            and "evaluated" in inspect.signature(flt.decide).parameters
+        )
+    except (AttributeError, TypeError, ValueError):
+        return False
+
+
+@contextlib.contextmanager
+def _beside(side, *inputs):
+    """Run the block on CUDA stream ``side`` after the current stream's work so far (``None``: in place).
+
+    ``inputs``: the tensors (others are skipped) the block reads that the current stream made; they are
+    marked as used on ``side`` so that the allocator keeps their memory until that work is done.
+    """
+    if side is None:
+        yield
+        return
+    side.wait_stream(torch.cuda.current_stream(side.device))
+    for t in inputs:
+        if isinstance(t, torch.Tensor):
+            t.record_stream(side)
+    with torch.cuda.stream(side):
+        yield
+
+
+def _join(side, *outputs) -> None:
+    """Make the current stream wait for ``side`` (``None``: nothing to do) and mark what it made for use here."""
+    if side is None:
+        return
+    main = torch.cuda.current_stream(side.device)
+    main.wait_stream(side)
+    for t in outputs:
+        if isinstance(t, torch.Tensor):
+            t.record_stream(main)
 
 
 def _unfiltered(values) -> FilterDecision:

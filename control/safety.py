@@ -582,7 +582,24 @@ class AdaptiveCBF:
             raise ValueError(f"inputs must have shape ({X.shape[0]}, {self.horizon}, m), got {tuple(U.shape)}")
 
     @torch.inference_mode()
-    def evaluate(self, x0: torch.Tensor, X: torch.Tensor, U: torch.Tensor | None = None, *, step=0, mismatch=None):
+    def bound(self, x0: torch.Tensor, *, step=0, mismatch=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the admissibility test needs of the observed state alone: ``(h(x_0), b)``.
+
+        ``b_j = L_h (eps_j + c_j delta_hat) + (1 - gamma)^j h(x_0)``, shape (H,), so that ``s_j = h(x_j) - b_j``.
+        It does not depend on the predictions, so a controller may compute it while the rollout runs
+        (``GenericController(cuda_graph=True)`` does, on a second stream).
+
+        Args:
+            x0, step, mismatch: as for :meth:`evaluate`.
+        """
+        h0 = self.safe_set.h(x0, step=step)
+        decay = self._t("decay", self._decay, x0)
+        return h0, self.margin(x0, mismatch) + decay * h0
+
+    @torch.inference_mode()
+    def evaluate(
+        self, x0: torch.Tensor, X: torch.Tensor, U: torch.Tensor | None = None, *, step=0, mismatch=None, bound=None
+    ):
         """Barrier values and slacks of every candidate.
 
         Args:
@@ -591,6 +608,8 @@ class AdaptiveCBF:
             U: ``(K, H, m)`` inputs (needed only with an ``input_set``).
             step: control-period index of ``x0`` (an int, or a 0-d integer tensor on ``X``'s device).
             mismatch: optional 0-d tensor standing for :attr:`mismatch` (see :meth:`margin`).
+            bound: optional ``(h0, b)`` from :meth:`bound` on the same ``x0``, ``step`` and ``mismatch``
+                (made ahead; the result is the same to the bit).
 
         Returns:
             ``(h0, hX, slack, admissible)``: ``h(x_0)`` (0-d), ``h(x_j)`` (K, H), ``s_j`` (K, H) and the
@@ -601,10 +620,9 @@ class AdaptiveCBF:
         if key not in self._cache:  # 1..H, made once: a period then adds the index in one operation
             self._cache[key] = torch.arange(1, self.horizon + 1, device=X.device)
         steps = step + self._cache[key]
-        h0 = self.safe_set.h(x0, step=step)
+        h0, b = self.bound(x0, step=step, mismatch=mismatch) if bound is None else bound
         hX = self.safe_set.h(X, step=steps)
-        decay = self._t("decay", self._decay, X)
-        slack = hX - (self.margin(X, mismatch) + decay * h0)  # (H,) first, then one (K, H) op
+        slack = hX - b  # (H,) first, then one (K, H) op
         admissible = (slack >= 0).all(-1)  # NaN compares false
         if self.input_set is not None:
             if U is None:
@@ -630,7 +648,7 @@ class AdaptiveCBF:
         return self.decide(x0, X, U, optimum_index, step=step).resolve()
 
     @torch.inference_mode()
-    def decide(self, x0, X, U, optimum_index, *, step=0, mismatch=None) -> PendingDecision:
+    def decide(self, x0, X, U, optimum_index, *, step=0, mismatch=None, evaluated=None) -> PendingDecision:
         """:meth:`filter` without a host round trip: the choice as device tensors, resolved later.
 
         Args:
@@ -641,6 +659,8 @@ class AdaptiveCBF:
                 with ``step`` a tensor, nothing of this period is fixed on the host: the work can be
                 captured once and replayed (``GenericController(cuda_graph=True)``). The intervention
                 record takes :attr:`mismatch` as it is when ``finish`` runs.
+            evaluated: optional result of :meth:`evaluate` on the same arguments, made ahead (a controller
+                computes it beside the task cost); default: evaluated here.
 
         Returns:
             :class:`PendingDecision`; ``finish(readback on the host)`` gives what :meth:`filter` returns and
@@ -650,7 +670,9 @@ class AdaptiveCBF:
         if not isinstance(optimum_index, torch.Tensor) and not 0 <= int(optimum_index) < K:
             raise ValueError(f"optimum_index must be in [0, {K}), got {optimum_index}")
         opt = torch.as_tensor(optimum_index, device=X.device).long().reshape(())
-        h0, hX, slack, adm = self.evaluate(x0, X, U, step=step, mismatch=mismatch)
+        if evaluated is None:
+            evaluated = self.evaluate(x0, X, U, step=step, mismatch=mismatch)
+        h0, hX, slack, adm = evaluated
         min_h = torch.nan_to_num(hX.amin(-1), nan=-math.inf)
         optimum_ok, any_ok = select(adm, opt), adm.any()
         diff = X - select(X, opt)

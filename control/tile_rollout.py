@@ -35,6 +35,10 @@ class TileRollout:
         mathdx: on CUDA, let Warp use cuBLASDx for the tile products (Warp's scalar tile GEMM otherwise;
             the CPU always uses the scalar one).
 
+    The defaults (8 candidates and 256 threads a block, the scalar products) were the fastest of the
+    settings measured on an H100 at K = 1024, H = 20 and the 3 x 128 MLP (docs/controller.md, "Fused
+    rollout"); cuBLASDx was slower at every setting tried there.
+
     The model's parameters are folded when first needed and again whenever one of them or a normalisation
     buffer changed (torch's in-place version counters), so training the model in between stays visible.
 
@@ -42,7 +46,7 @@ class TileRollout:
         ValueError: for a model this kernel does not cover, or bad block settings.
     """
 
-    def __init__(self, model: NeuralODE, *, samples_per_block: int = 8, block_dim: int = 64, mathdx: bool = True):
+    def __init__(self, model: NeuralODE, *, samples_per_block: int = 8, block_dim: int = 256, mathdx: bool = False):
         if not isinstance(model, NeuralODE) or not model._foldable():
             raise ValueError(
                 "TileRollout needs a NeuralODE with the built-in rk4 solver, its own MLP vector field and at "

@@ -225,6 +225,28 @@ def test_filter_returns_the_optimum_or_the_nearest_admissible_candidate(K, H, se
     assert len(cbf.interventions) == (0 if decision.index == opt and not decision.fallback else 1)
 
 
+@pytest.mark.parametrize("name", sorted(_sets()))
+@pytest.mark.parametrize("step", [0, 7])
+def test_the_bound_made_ahead_gives_the_same_evaluation_and_decision(name, step):
+    """``bound`` (from the observed state alone), ``evaluate(bound=)`` and ``decide(evaluated=)`` give what
+    the one-call ``decide`` gives, to the bit (a controller makes the bound beside the rollout)."""
+    g = torch.Generator().manual_seed(step)
+    safe = _sets()[name]
+    x0 = torch.rand(4, generator=g, dtype=torch.float32) - 0.5
+    X = x0 + 0.3 * torch.randn(64, 5, 4, generator=g, dtype=torch.float32).cumsum(1)
+    for mismatch in (None, torch.tensor(0.03)):
+        cbf = AdaptiveCBF(safe, gamma=0.3, eps=0.01 * np.arange(1, 6), initial_mismatch=0.02)
+        extra = {} if mismatch is None else {"mismatch": mismatch}
+        plain = cbf.evaluate(x0, X, step=step, **extra)
+        ahead = cbf.evaluate(x0, X, step=step, bound=cbf.bound(x0, step=step, **extra), **extra)
+        for a, b in zip(ahead, plain, strict=True):
+            torch.testing.assert_close(a, b, rtol=0, atol=0)
+        opt = torch.tensor(11)
+        one = cbf.decide(x0, X, None, opt, step=step, **extra)
+        two = cbf.decide(x0, X, None, opt, step=step, evaluated=ahead, **extra)
+        torch.testing.assert_close(two.readback, one.readback, rtol=0, atol=0)
+
+
 def test_fallback_flag_fires_when_nothing_is_admissible():
     """Every prediction enters the obstacle: the least-unsafe one (largest min h) is returned and flagged."""
     cbf = _cbf()

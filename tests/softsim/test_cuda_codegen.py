@@ -36,9 +36,9 @@ SM90_MAX_SHARED_BYTES = 227 * 1024
 
 @pytest.mark.parametrize(
     ("rows", "block_dim", "mathdx"),
-    # cuBLASDx: 40-90 s of LTO builds at 256 threads here, about 4 minutes at TileRollout's default 64
-    # (too long for CI: built by hand, 167920 bytes as here; the gpu tests build it on the card)
-    [(8, 64, False), (16, 128, False), pytest.param(8, 256, True, id="8-256-cublasdx")],
+    # TileRollout's default (8 x 256, scalar products), and cuBLASDx (40-90 s of LTO builds at 256 threads
+    # here, about 4 minutes at 64: built by hand for 64, 167920 bytes as here)
+    [(8, 256, False), (16, 128, False), pytest.param(8, 256, True, id="8-256-cublasdx")],
 )
 def test_tile_rollout_kernel_compiles_for_sm90_within_shared_memory(rows, block_dim, mathdx, tmp_path):
     """The fused Neural ODE rollout (control.tile_rollout) at the benchmark's 3 x 128 MLP, n = 10: its
