@@ -10,7 +10,10 @@ activity), and prints one JSON line with, per step (medians):
 - ``device_span_ms``: first kernel start to last kernel end (``span - kernel`` is the device idle in
   between: launch latency and dependencies);
 - ``top``: the kernels with the largest share of ``kernel_ms`` (name shortened, ms per step, count per
-  step).
+  step);
+- ``host_us``: then, without the profiler, the median host time per step of the controller's own calls
+  (state check, mismatch update, graph key, the replay with its graph launch and its wait for the device,
+  decoding the read-back), in microseconds.
 
 It is a diagnosis tool for the latency goal (docs/controller.md, "Latency on a GPU"); the figures to compare
 with pytorch_mppi come from ``controller_latency.py``.
@@ -46,6 +49,67 @@ def _variants(model, device, K, H, tiles):
         label = f"{rows}x{threads}{'' if mathdx else ':scalar'}"
         out[f"ours+tile({label})+graph"] = ours(model, device, K, H, rollout="tile", graph_period=True, tile=tile)
     return out
+
+
+class _HostClock:
+    """Wall time of named host calls of one controller, summed per step (microseconds)."""
+
+    def __init__(self, ctrl):
+        self.totals = collections.defaultdict(list)
+        self._now = collections.defaultdict(float)
+        self._wrap(ctrl, "_state", "state")
+        if ctrl.safety_filter is not None:
+            self._wrap(ctrl.safety_filter, "update", "mismatch_update")
+        self._wrap(ctrl, "_replayable", "graph_key")
+        self._wrap(ctrl, "_replay", "replay_total")
+        self._wrap(ctrl, "_finish", "finish")
+        self._wrap(torch.cuda.Stream, "synchronize", "wait_for_device", on_class=True)
+        self._wrap(torch.cuda.CUDAGraph, "replay", "graph_launch", on_class=True)
+
+    def _wrap(self, owner, name, label, on_class=False):
+        inner = getattr(owner, name)
+        clock = self
+
+        def timed(*args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                clock._now[label] += (time.perf_counter() - t) * 1e6
+
+        if on_class:
+            self._restore = getattr(self, "_restore", []) + [(owner, name, inner)]
+            setattr(owner, name, lambda self_, *a, **k: timed(self_, *a, **k))
+        else:
+            setattr(owner, name, timed)
+
+    def close_step(self):
+        for label, us in self._now.items():
+            self.totals[label].append(us)
+        self._now.clear()
+
+    def restore(self):
+        for owner, name, inner in getattr(self, "_restore", []):
+            setattr(owner, name, inner)
+
+    def medians(self) -> dict:
+        return {label: round(statistics.median(v), 1) for label, v in self.totals.items()}
+
+
+def host_breakdown(ctrl, steps: int) -> dict:
+    """Median host time [us] per step of the controller's host-side calls (no profiler running)."""
+    x = np.zeros(STATE_DIM)
+    clock = _HostClock(ctrl)
+    walls = []
+    try:
+        for _ in range(steps):
+            t = time.perf_counter()
+            ctrl.step(x)
+            walls.append((time.perf_counter() - t) * 1e6)
+            clock.close_step()
+    finally:
+        clock.restore()
+    return {"step_us": round(statistics.median(walls), 1), **clock.medians()}
 
 
 def profile_variant(ctrl, device: str, steps: int, warmup: int) -> dict:
@@ -105,6 +169,7 @@ def main(argv=None) -> int:
             row |= {"variant": name, "K": K, "H": args.H, "model": source}
             try:
                 row |= profile_variant(ctrl, args.device, args.steps, args.warmup)
+                row["host_us"] = host_breakdown(ctrl, args.steps)
             except Exception as error:  # noqa: BLE001 (a variant that cannot run on this card is reported)
                 row["error"] = f"{type(error).__name__}: {error}"[:500]
             print(json.dumps(row), flush=True)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from control.dynamics import parameter_versions
+from control.dynamics import parameter_tensors, versions_of
 from control.mapping import ReciprocalMapping
 from control.safety import FilterDecision, Intervention, PendingDecision, select
 from control.sbmpc import NO_FINITE_COST, SBMPC
@@ -150,10 +150,18 @@ class GenericController:
         if self.safety_filter is not None:
             self.safety_filter.reset()
         self.step_index = 0
-        self.predicted_next: torch.Tensor | None = None
-        """The chosen candidate's prediction of the next observed state, shape (n,)."""
+        self._predicted: np.ndarray | None = None  # predicted_next as float64 values, on the host
         if self._graphs is not None:
             self._graphs.clear()  # settings may change between episodes: each one captures afresh
+            # the model's tensors whose versions the graph key reads, listed once an episode
+            self._versioned = parameter_tensors(self.model)
+
+    @property
+    def predicted_next(self) -> torch.Tensor | None:
+        """The chosen candidate's prediction of the next observed state, shape (n,), a CPU tensor of the
+        sampler's dtype (``None`` before the first period of an episode)."""
+        p = self._predicted
+        return None if p is None else torch.from_numpy(p.astype(self._host_dtype))
 
     def _state(self, obs_state) -> torch.Tensor:
         """The observed state as a CPU tensor of the sampler's dtype, checked (no device round trip)."""
@@ -193,9 +201,9 @@ class GenericController:
         t_start = time.perf_counter()
         x_host = self._state(obs_state)
         prediction_error = math.nan
-        if self.predicted_next is not None:  # both on the host: nothing waits for the device
-            if self.safety_filter is not None:
-                prediction_error = float(self.safety_filter.update(x_host, self.predicted_next))
+        if self._predicted is not None:  # both on the host: nothing waits for the device
+            if self.safety_filter is not None:  # as numpy arrays: the filter's update checks them faster
+                prediction_error = float(self.safety_filter.update(x_host.numpy(), self._predicted))
             else:
                 prediction_error = float((x_host - self.predicted_next).norm())
 
@@ -221,8 +229,10 @@ class GenericController:
     # ------------------------------------------------------------------------------- CUDA graph replay
     def _graph_key(self) -> tuple:
         """What a captured period depends on beyond its buffers: the sampler's branch on a first input
-        without a rate-limit reference, and the model's parameters (captured as they were)."""
-        return (getattr(self.sampler, "previous_action", None) is None, parameter_versions(self.model))
+        without a rate-limit reference, and the model's parameters (captured as they were): the storage and
+        in-place version of each parameter and buffer listed at :meth:`reset` (a parameter object replaced
+        by another is seen at the next reset)."""
+        return (getattr(self.sampler, "previous_action", None) is None, versions_of(self._versioned))
 
     def _replayable(self) -> bool:
         """Whether this period replays a graph; the first period of each key runs eagerly (it warms up
@@ -240,12 +250,11 @@ class GenericController:
         captured = self._graphs[key]
         if captured is None:
             captured = self._graphs[key] = self._capture()
-        # the period's inputs in one pinned buffer and one asynchronous copy: state, index, mismatch
+        # the period's inputs in one pinned buffer, which the graph copies in: state, index, mismatch
         n, inputs = self.model.state_dim, captured.inputs_host.numpy()
         inputs[:n] = x_host.numpy()
         inputs[n] = self.step_index
         inputs[n + 1] = float(self.safety_filter.mismatch) if captured.takes_mismatch else 0.0
-        captured.inputs.copy_(captured.inputs_host, non_blocking=True)
         captured.graph.replay()
         period = captured.period
         captured.readback_host.copy_(period.host, non_blocking=True)
@@ -269,6 +278,7 @@ class GenericController:
         if self._side_stream is None:
             self._side_stream = torch.cuda.Stream(device)
         with torch.cuda.graph(graph):
+            inputs.copy_(inputs_host, non_blocking=True)  # a copy node: it reads the buffer at each replay
             x0 = inputs[:n].to(sampler.dtype)
             step = inputs[n].to(torch.long)
             mismatch = inputs[n + 1].to(sampler.dtype) if takes_mismatch else None
@@ -366,7 +376,8 @@ class GenericController:
         decision = period.pending.finish(host[:r])
         cost, optimum_cost = float(host[r + 4]), float(host[r + 5])
         action = host[r + 6 : r + 6 + m].copy()
-        self.predicted_next = torch.as_tensor(host[r + 6 + m : r + 6 + m + n]).to(self.sampler.dtype)
+        # float64 copies of values of the sampler's dtype: the same numbers the tensor holds
+        self._predicted = host[r + 6 + m : r + 6 + m + n].astype(self._host_dtype).astype(np.float64)
         record = StepRecord(
             step=self.step_index,
             chosen_index=decision.index,
@@ -407,7 +418,7 @@ class _Captured:
     inputs: torch.Tensor
     """``(n + 2,)`` float64 on the device: the observed state, the period index and ``delta_hat``."""
     inputs_host: torch.Tensor
-    """Their pinned host copy, written each period and copied in before the replay."""
+    """Their pinned host copy, written each period; the graph's first node copies it in."""
     takes_mismatch: bool
     readback_host: torch.Tensor
     """Pinned host buffer the period's read-back is copied into."""

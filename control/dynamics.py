@@ -43,18 +43,28 @@ def parameter_versions(model) -> tuple:
 
     Looks through wrappers that hold the module as ``.model``; ``()`` for a model that is no ``nn.Module``.
     """
+    return versions_of(parameter_tensors(model))
+
+
+def parameter_tensors(model) -> list[torch.Tensor]:
+    """The parameters and buffers :func:`parameter_versions` reads, each once (through ``.model`` wrappers)."""
     while not isinstance(model, torch.nn.Module) and hasattr(model, "model"):
         model = model.model
     if not isinstance(model, torch.nn.Module):
-        return ()
+        return []
     # The module tree's own dicts, walked directly: ``parameters()`` and ``buffers()`` build prefixed names
     # and memo sets, several times the cost of reading the counters (a controller asks every period).
-    key, seen, stack = [], set(), [model]
+    out, seen, stack = [], set(), [model]
     while stack:
         module = stack.pop()
         for t in (*module._parameters.values(), *module._buffers.values()):
             if t is not None and id(t) not in seen:
                 seen.add(id(t))
-                key.append((t.data_ptr(), t._version))
+                out.append(t)
         stack.extend(reversed([m for m in module._modules.values() if m is not None]))
-    return tuple(key)
+    return out
+
+
+def versions_of(tensors) -> tuple:
+    """``(data_ptr, in-place version)`` of each tensor: what :func:`parameter_versions` compares."""
+    return tuple((t.data_ptr(), t._version) for t in tensors)
