@@ -301,16 +301,18 @@ class GenericController:
         into a CUDA graph; ``mark(stage)`` closes the timing of each stage. ``side``: a second CUDA stream
         (while capturing) for the work that does not wait for the rollout or the cost: the sample counts and
         the filter's bound beside the rollout, the filter's evaluation beside the cost. The kernels are the
-        same either way, so are the results.
+        same either way, so are the results (AdaptiveCBF's tests check ``bound`` and ``evaluated`` give the
+        one-call ``decide`` to the bit). Without ``side`` each stage's work stays in its own timing.
         """
         sampler, K = self.sampler, self.sampler.samples
         flt = self.safety_filter
         extra = {} if mismatch is None else {"mismatch": mismatch}
+        ahead = side is not None and self._filter_ahead
         samples = sampler.sample()
         U = samples.actions
         with _beside(side, x0, samples.clipped, samples.rate_limited, step, mismatch):
             counts = [samples.clipped.sum(), samples.rate_limited.sum()]
-            bound = flt.bound(x0, step=step, **extra) if self._filter_ahead else None
+            bound = flt.bound(x0, step=step, **extra) if ahead else None
         mark("sample_ms")
 
         X = self.model.rollout(x0.expand(K, -1), U)
@@ -320,7 +322,7 @@ class GenericController:
         mark("rollout_ms")
 
         evaluated = None
-        if self._filter_ahead:
+        if ahead:
             with _beside(side, X, U):
                 evaluated = flt.evaluate(x0, X, U, step=step, bound=bound, **extra)
         costs = sampler.evaluate(X, U)
