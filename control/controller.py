@@ -337,8 +337,8 @@ class GenericController:
         if flt is None:
             pending = PendingDecision(opt, None, opt.to(torch.float64).reshape(1), _unfiltered)
         elif decide is not None:
-            ahead = {} if evaluated is None else {"evaluated": evaluated}
-            pending = decide(x0, X, U, opt, step=step, **extra, **ahead)
+            made = {} if evaluated is None else {"evaluated": evaluated}
+            pending = decide(x0, X, U, opt, step=step, **extra, **made)
         else:  # a filter with only ``filter``: decided on the host
             decided = flt.filter(x0, X, U, int(opt), step=step)
             index = torch.tensor(decided.index, device=X.device)
