@@ -37,7 +37,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
-from node_rollout import tile_setting  # noqa: E402 (beside this script)
+from node_rollout import tile_label, tile_setting  # noqa: E402 (beside this script)
 
 from control.controller import CUDAGraphRollout, GenericController  # noqa: E402
 from control.safety import AdaptiveCBF, OutsideSpheres, StateBox  # noqa: E402
@@ -216,8 +216,7 @@ def bench(
         variants["ours+cuda_graph"] = ours(model, device, K, H, rollout="cuda_graph")
         variants["ours+graph"] = ours(model, device, K, H, graph_period=True)
         for tile in tiles:  # named ours+tile(ROWSxTHREADS[:scalar]) when there are several settings
-            rows, threads, mathdx = tile
-            setting = f"{rows}x{threads}{'' if mathdx else ':scalar'}"
+            setting = tile_label(tile)
             label = "" if len(tiles) == 1 else f"({setting})"
             tile_of[f"ours+tile{label}"] = tile_of[f"ours+tile{label}+graph"] = setting
             variants[f"ours+tile{label}"] = ours(model, device, K, H, rollout="tile", tile=tile)

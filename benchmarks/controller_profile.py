@@ -20,7 +20,7 @@ with pytorch_mppi come from ``controller_latency.py``.
 
 Usage::
 
-    python benchmarks/controller_profile.py --K 1024 --tile 8x128 8x256 --steps 20
+    python benchmarks/controller_profile.py --K 1024 --tile 8x256:scalar 8x128 --steps 20
 """
 
 from __future__ import annotations
@@ -39,15 +39,14 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
 from controller_latency import STATE_DIM, neural_ode, ours  # noqa: E402 (beside this script)
-from node_rollout import tile_setting  # noqa: E402
+from node_rollout import tile_label, tile_setting  # noqa: E402
 
 
 def _variants(model, device, K, H, tiles):
     out = {"ours+graph": ours(model, device, K, H, graph_period=True)}
     for tile in tiles:
-        rows, threads, mathdx = tile
-        label = f"{rows}x{threads}{'' if mathdx else ':scalar'}"
-        out[f"ours+tile({label})+graph"] = ours(model, device, K, H, rollout="tile", graph_period=True, tile=tile)
+        label = f"ours+tile({tile_label(tile)})+graph"
+        out[label] = ours(model, device, K, H, rollout="tile", graph_period=True, tile=tile)
     return out
 
 
@@ -57,6 +56,7 @@ class _HostClock:
     def __init__(self, ctrl):
         self.totals = collections.defaultdict(list)
         self._now = collections.defaultdict(float)
+        self._restore = []  # (class, name, original) of the class methods wrapped
         self._wrap(ctrl, "_state", "state")
         if ctrl.safety_filter is not None:
             self._wrap(ctrl.safety_filter, "update", "mismatch_update")
@@ -78,7 +78,7 @@ class _HostClock:
                 clock._now[label] += (time.perf_counter() - t) * 1e6
 
         if on_class:
-            self._restore = getattr(self, "_restore", []) + [(owner, name, inner)]
+            self._restore.append((owner, name, inner))
             setattr(owner, name, lambda self_, *a, **k: timed(self_, *a, **k))
         else:
             setattr(owner, name, timed)
@@ -89,7 +89,7 @@ class _HostClock:
         self._now.clear()
 
     def restore(self):
-        for owner, name, inner in getattr(self, "_restore", []):
+        for owner, name, inner in self._restore:
             setattr(owner, name, inner)
 
     def medians(self) -> dict:
@@ -158,7 +158,7 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=20, help="profiled steps per variant")
     parser.add_argument("--warmup", type=int, default=5, help="untimed steps per variant first")
     parser.add_argument("--device", default="cuda:0")
-    parser.add_argument("--tile", type=tile_setting, nargs="*", default=[(8, 128, True)], metavar="ROWSxTHREADS")
+    parser.add_argument("--tile", type=tile_setting, nargs="*", default=[(8, 256, False)], metavar="ROWSxTHREADS")
     args = parser.parse_args(argv)
     if not torch.device(args.device).type == "cuda":
         parser.error("controller_profile.py profiles CUDA steps; pass a CUDA --device")

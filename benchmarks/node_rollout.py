@@ -52,6 +52,12 @@ def tile_setting(text: str) -> tuple[int, int, bool]:
     return rows, threads, gemm != "scalar"
 
 
+def tile_label(tile: tuple[int, int, bool]) -> str:
+    """(samples_per_block, block_dim, mathdx) -> ``ROWSxTHREADS[:scalar]``, as :func:`tile_setting` reads it."""
+    rows, threads, mathdx = tile
+    return f"{rows}x{threads}{'' if mathdx else ':scalar'}"
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
@@ -79,7 +85,7 @@ def main(argv=None) -> int:
             if cuda:
                 variants["cuda_graph"] = CUDAGraphRollout(model, samples=K, horizon=args.H, device=device)
             for rows, threads, mathdx in args.tile:
-                name = f"tile {rows}x{threads}" + ("" if mathdx else " scalar")
+                name = "tile " + tile_label((rows, threads, mathdx)).replace(":", " ")
                 variants[name] = TileRollout(model, samples_per_block=rows, block_dim=threads, mathdx=mathdx)
             for name, variant in variants.items():
                 t = time.perf_counter()

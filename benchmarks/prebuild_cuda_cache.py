@@ -6,7 +6,7 @@ Warp picks one by the driver it finds) into ``OUTDIR/<warp version>/<module>/``,
 kernel cache, so that a GPU machine started with ``WARP_CACHE_PATH=OUTDIR`` loads them instead of
 building them. A module whose source or options differ there is simply built again.
 
-    python benchmarks/prebuild_cuda_cache.py OUTDIR --arch 90 --tile 8x64 16x128
+    python benchmarks/prebuild_cuda_cache.py OUTDIR --arch 90 --tile 8x256:scalar 8x128
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import importlib
 import time
 from pathlib import Path
 
-from node_rollout import tile_setting
+from node_rollout import tile_label, tile_setting
 
 
 def main(argv=None) -> int:
@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     targets = [(name, importlib.import_module(name), None) for name in args.modules]
     for rows, threads, mathdx in args.tile:
         kernel = _kernel(args.state_dim, args.width, args.hidden_layers - 1, rows, mathdx)
-        targets.append((f"tile {rows}x{threads}{'' if mathdx else ':scalar'}", kernel.module, threads))
+        targets.append((f"tile {tile_label((rows, threads, mathdx))}", kernel.module, threads))
     for label, module, block_dim in targets:
         module = module if isinstance(module, wp.Module) else wp.get_module(module.__name__)
         if block_dim is not None:

@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # Runs every benchmark and the CUDA tests on cuda:0, writing logs and JSON lines into OUTDIR
 # (benchmarks first: each has its own time limit, and the whole fits a 10-minute slot).
-#   usage: bash benchmarks/run_gpu.sh OUTDIR [rod|others|tests|all|quick|min|diag|sweep]   (default all)
+#   usage: bash benchmarks/run_gpu.sh OUTDIR [rod|others|tests|all|quick|sweep]   (default all)
 # quick: the controller latencies without the tile kernel, the rod at 1024-65536 worlds, then (once the tile
 # kernels are built) the controller with them, the arm, controller and tile CUDA tests and the rollout
 # alone (at most about 7 minutes; with WARP_CACHE_PATH naming a cache benchmarks/prebuild_cuda_cache.py
-# filled, nothing is built).
+# filled, nothing is built). sweep: the scalar tile settings (rows x threads), then the step with the best.
 set -uo pipefail
-out=${1:?usage: run_gpu.sh OUTDIR [rod|others|tests|all|quick|min|diag|sweep]}
+out=${1:?usage: run_gpu.sh OUTDIR [rod|others|tests|all|quick|sweep]}
 part=${2:-all}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
@@ -16,22 +16,22 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 # NVRTC takes about two minutes for the fish module (tests/softsim/test_cuda_codegen.py), which would
 # otherwise eat into the fish benchmark's and the tests' time limits.
 modules=softsim.arm.kernels
-[[ $part == quick || $part == min || $part == diag || $part == sweep ]] || modules="$modules softsim.fish.kernels softsim.cockroach.kernels"
+[[ $part == quick || $part == sweep ]] || modules="$modules softsim.fish.kernels softsim.cockroach.kernels"
 for m in $modules; do
   python -c "import importlib, warp as wp; wp.config.quiet = True; wp.init(); \
 wp.compile_aot_module(importlib.import_module('$m'), device='cuda:0')" >"$out/compile_${m//./_}.log" 2>&1 &
 done
 # the tile-rollout kernels the rollout and controller benchmarks use, one process per setting (a cuBLASDx
-# build is 1-4 minutes of single-threaded LTO)
-tiles="8x64 8x128 8x256 16x128"
-[[ $part == diag ]] && tiles="8x128 8x256 8x512 16x256"
-[[ $part == sweep ]] && tiles=""
+# build is 1-4 minutes of single-threaded LTO): TileRollout's default, the best at K = 4096, and cuBLASDx
+tiles="8x256:scalar 16x128:scalar 8x128"
+[[ $part == sweep ]] && tiles=""  # scalar builds take seconds
 tile_pids=()
 for t in $tiles; do
-  python -c "import torch; from control.node import NeuralODE; from control.tile_rollout import TileRollout; \
+  python -c "import sys, torch; sys.path.insert(0, 'benchmarks'); from node_rollout import tile_setting; \
+from control.node import NeuralODE; from control.tile_rollout import TileRollout; \
 m = NeuralODE(10, 4, dt=1 / 32).cuda().eval(); x, u = torch.zeros(8, 10).cuda(), torch.zeros(8, 2, 4).cuda(); \
-r, b = map(int, '$t'.split('x')); TileRollout(m, samples_per_block=r, block_dim=b).rollout(x, u); \
-torch.cuda.synchronize()" >"$out/compile_tile_$t.log" 2>&1 &
+r, b, g = tile_setting('$t'); TileRollout(m, samples_per_block=r, block_dim=b, mathdx=g).rollout(x, u); \
+torch.cuda.synchronize()" >"$out/compile_tile_${t/:/_}.log" 2>&1 &
   tile_pids+=($!)
 done
 wait_tiles() {  # until the tile builds are done or SECONDS (since the start) reaches $1
@@ -56,29 +56,6 @@ if [[ $part == quick ]]; then  # most wanted first: whatever a cut-off run leave
     tests/control/test_controller.py tests/control/test_tile_rollout.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 40
   timeout 45 python benchmarks/node_rollout.py --device cuda:0 --K 1024 4096 --repeats 30 --tile $tiles \
     2>&1 | tee "$out/node_rollout_gpu.jsonl"
-fi
-if [[ $part == min ]]; then  # the two open goals first, for a short slot (about 4 minutes, built kernels cached)
-  timeout 30 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 0.3 --worlds 4096,16384 \
-    --modes staged --profile 2>&1 | tee "$out/rod_gpu.jsonl"
-  wait_tiles 60
-  timeout 150 python benchmarks/controller_latency.py --devices cuda:0 --K 1024 4096 256 --steps 15 --warmup 3 \
-    --max-wait 2 --tile 8x64 8x128 16x128 2>&1 | tee "$out/controller_tile_gpu.jsonl"
-  timeout 80 python -m pytest -m gpu -q -rf --durations=8 tests/control/test_controller.py \
-    tests/control/test_tile_rollout.py tests/softsim/test_arm_gpu.py 2>&1 | tee "$out/gpu_tests.log" | tail -n 40
-fi
-if [[ $part == diag ]]; then  # where the controller step's time goes, the rod repeated, every CUDA test
-  { python -c "import triton; print('triton', triton.__version__)"; command -v gcc cc nvcc; } 2>&1 | tee "$out/tools.txt"
-  timeout 100 python benchmarks/controller_profile.py --K 1024 --tile 8x128 8x256 8x512 16x256 8x256:scalar \
-    --steps 20 2>&1 | tee "$out/controller_profile.jsonl" | grep '^{'
-  timeout 60 python benchmarks/node_rollout.py --device cuda:0 --K 1024 --repeats 30 \
-    --tile 8x128 8x256 8x128:scalar 8x256:scalar 2>&1 | tee "$out/node_rollout_diag.jsonl" | grep '^{'
-  for r in 1 2 3; do
-    timeout 40 python benchmarks/rod_throughput.py --device cuda:0 --no-peer --seconds 1 --worlds 4096 \
-      --modes staged 2>&1 | grep '^{'
-  done | tee "$out/rod_repeat.jsonl"
-  timeout 120 python benchmarks/controller_latency.py --devices cuda:0 --K 1024 256 4096 --steps 20 --warmup 5 \
-    --max-wait 2 --tile 8x128 8x256 8x512 16x256 2>&1 | tee "$out/controller_diag.jsonl" | grep '^{' | cut -c1-300
-  timeout 200 python -m pytest -m gpu -q -rf --durations=8 tests 2>&1 | tee "$out/gpu_tests_all.log" | tail -n 25
 fi
 if [[ $part == sweep ]]; then  # the scalar tile GEMM's settings (each builds in seconds), then the step with the best
   sweep="8x64:scalar 8x96:scalar 8x128:scalar 8x192:scalar 8x256:scalar 16x64:scalar 16x128:scalar 16x256:scalar"
