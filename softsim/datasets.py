@@ -8,7 +8,7 @@ A store is a zarr 3 group in a local directory::
       data/act               (T_total, act_dim)  actions; act[k] is applied from t[k] to t[k + 1]
       data/t                 (T_total,)          time since the start of the episode [s]
       meta/episode_ends      (episode_count,)    exclusive end row of each episode in data/*
-      meta/index.json        the commit record: per-episode end row and metadata
+      meta/index.json        the commit record: per-episode end row, metadata and checksums
 
 Row ``k`` of an episode holds the observation measured at ``t[k]`` and the action applied right after it,
 so the transitions are ``(obs[k], act[k]) -> obs[k + 1]`` for ``k < T - 1``.
@@ -22,14 +22,26 @@ killed at any point (SIGKILL included) therefore leaves a store that opens and h
 append returned. Durability across a power loss or an OS crash is not claimed (nothing is fsync'ed).
 One writer at a time; readers may open the store while it is written and see the episodes committed
 when they opened it.
+
+Integrity. zarr reads a chunk file that is missing as its fill value (zeros), so a deleted chunk would
+silently become zero observations. Two checks stand in the way. On open, every chunk file that the
+committed rows need must exist under ``data/`` and ``meta/episode_ends`` (rows past the commit are not
+checked); appends write every chunk, all-zero ones included, so a missing one is always damage. And the
+commit record of each episode holds ``crc32``, the ``zlib.crc32`` of the C-ordered little-endian bytes of
+its ``obs``, ``act`` and ``t`` rows in the storage dtype, checked whenever those rows are read. A chunk
+that is missing, cannot be decoded or holds other values raises :class:`DatasetError`. Records written
+before checksums existed have no ``crc32``; they still read, guarded by the chunk check alone.
 """
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import json
 import math
 import os
 import uuid
+import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +60,9 @@ SOURCES = ("sim", "real")
 _ROOT_KEY = "softsim_dataset"
 _INDEX_NAME = "index.json"
 _RECORD_KEYS = frozenset({"end", "source", "robot", "dt", "parameters", "seed", "software_version"})
+_CRC_KEY = "crc32"  # optional record key (absent in stores written before it): array name -> CRC-32
+_CRC_NAMES = ("obs", "act", "t")  # the arrays under data/ that every record's checksums cover
+_DATA = tuple(f"data/{name}" for name in _CRC_NAMES)
 _CHUNK_ROWS = 4096  # rows per chunk: 4096 x 16 float32 = 256 KiB, a good size for local disks
 
 
@@ -110,6 +125,41 @@ def _spec_from_json(d, what: str) -> Spec:
         )
     except (KeyError, TypeError, ValueError) as err:
         raise DatasetError(f"{what} in the store's attributes is unreadable: {err}") from None
+
+
+def _crc32(rows: np.ndarray) -> int:
+    """CRC-32 of an array's bytes as stored: C order, little-endian, in the array's own dtype."""
+    return zlib.crc32(np.ascontiguousarray(rows, dtype=rows.dtype.newbyteorder("<")))
+
+
+def _valid_crc(crc) -> bool:
+    return (
+        isinstance(crc, dict)
+        and crc.keys() == set(_CRC_NAMES)
+        and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**32 for v in crc.values())
+    )
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(f"{type(err).__name__}: {err}".split())
+
+
+def _chunk_shape(arr, path: Path, name: str) -> tuple[int, ...]:
+    # The chunk grid of the array's metadata: with sharding, this is the shard shape, which is what a
+    # chunk key names (and what a file holds).
+    shape = getattr(arr.metadata.chunk_grid, "chunk_shape", None)
+    if shape is None:
+        raise DatasetError(f"{path}: {name} has an irregular chunk grid; layout broken")
+    return tuple(int(c) for c in shape)
+
+
+def _chunk_coords(shape: tuple[int, ...], chunks: tuple[int, ...], lo: int, hi: int) -> Iterator[tuple[int, ...]]:
+    """Grid coordinates of the chunks holding rows ``lo`` to ``hi - 1`` (every column) of an array."""
+    if hi <= lo:
+        return iter(())
+    ranges = [range(lo // chunks[0], (hi - 1) // chunks[0] + 1)]
+    ranges += [range(-(-n // c)) for n, c in zip(shape[1:], chunks[1:], strict=True)]
+    return itertools.product(*ranges)
 
 
 def _check_episode(store: DatasetStore, obs, act, t, source, dt, parameters, seed, software_version=None) -> dict:
@@ -284,13 +334,17 @@ class DatasetStore:
                     f"{path}: {name} holds {arrays[name].shape[0]} rows, the index commits "
                     f"{total}; the store is corrupt"
                 )
-        stored_ends = np.asarray(arrays["meta/episode_ends"][: len(ends)], dtype=np.int64)
-        if stored_ends.shape != ends.shape or (stored_ends != ends).any():
-            raise DatasetError(f"{path}: meta/episode_ends disagrees with {_INDEX_NAME}; the store is corrupt")
         for r in records:
             if r.get("robot") != robot or r.get("source") not in SOURCES:
                 raise DatasetError(f"{path}: corrupt episode record {r}")
-        return cls(root, path, robot, obs_spec, act_spec, records)
+            if _CRC_KEY in r and not _valid_crc(r[_CRC_KEY]):
+                raise DatasetError(f"{path}: corrupt checksums in episode record {r}")
+        store = cls(root, path, robot, obs_spec, act_spec, records)
+        store._check_chunks()
+        stored_ends = np.asarray(store._read("meta/episode_ends", 0, len(ends)), dtype=np.int64)
+        if stored_ends.shape != ends.shape or (stored_ends != ends).any():
+            raise DatasetError(f"{path}: meta/episode_ends disagrees with {_INDEX_NAME}; the store is corrupt")
+        return store
 
     @staticmethod
     def _read_index(path: Path) -> list[dict]:
@@ -324,6 +378,61 @@ class DatasetStore:
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
+
+    def _committed(self, name: str) -> int:
+        """Committed rows of array ``name``: data rows, or entries of ``meta/episode_ends``."""
+        return len(self._records) if name == "meta/episode_ends" else self._total_rows
+
+    def _chunk_label(self, name: str, arr, chunks: tuple[int, ...], coords: tuple[int, ...]) -> str:
+        """E.g. ``data/obs chunk c/1/0 (rows 4096 to 5029, episodes 1 to 3)``, for error messages."""
+        lo = coords[0] * chunks[0]
+        hi = min(lo + chunks[0], self._committed(name))
+        if name == "meta/episode_ends":
+            first, last = lo, hi - 1  # entry k is the end of episode k
+        else:
+            ends = [r["end"] for r in self._records]
+            first, last = bisect.bisect_right(ends, lo), bisect.bisect_right(ends, hi - 1)
+        episodes = f"episode {first}" if first == last else f"episodes {first} to {last}"
+        return f"{name} chunk {arr.metadata.encode_chunk_key(coords)} (rows {lo} to {hi - 1}, {episodes})"
+
+    def _check_chunks(self) -> None:
+        """Check that the file of every chunk holding committed rows exists; chunks past the commit are not.
+
+        Raises:
+            DatasetError: naming the array and the first missing chunk.
+        """
+        for name in (*_DATA, "meta/episode_ends"):
+            arr = self._group[name]
+            chunks = _chunk_shape(arr, self.path, name)
+            for coords in _chunk_coords(arr.shape, chunks, 0, self._committed(name)):
+                if not (self.path / name / arr.metadata.encode_chunk_key(coords)).is_file():
+                    raise DatasetError(
+                        f"{self.path}: {self._chunk_label(name, arr, chunks, coords)} is missing; the store is corrupt"
+                    )
+
+    def _read(self, name: str, lo: int, hi: int) -> np.ndarray:
+        """Rows ``lo`` to ``hi - 1`` of array ``name``.
+
+        Raises:
+            DatasetError: if a chunk cannot be decoded (truncated or garbled), naming the first such chunk.
+        """
+        arr = self._group[name]
+        try:
+            return arr[lo:hi]
+        except Exception as err:  # a truncated or garbled chunk surfaces here, from any codec
+            # Read the chunks one at a time to name the first bad one; only on this failure path.
+            chunks = _chunk_shape(arr, self.path, name)
+            for coords in _chunk_coords(arr.shape, chunks, lo, hi):
+                try:
+                    arr[tuple(slice(c * n, (c + 1) * n) for c, n in zip(coords, chunks, strict=True))]
+                except Exception as chunk_err:
+                    label = self._chunk_label(name, arr, chunks, coords)
+                    raise DatasetError(
+                        f"{self.path}: {label} cannot be decoded ({_one_line(chunk_err)}); the store is corrupt"
+                    ) from chunk_err
+            raise DatasetError(
+                f"{self.path}: {name} rows {lo} to {hi - 1} cannot be read ({_one_line(err)}); the store is corrupt"
+            ) from err
 
     # ------------------------------------------------------------------ writing
 
@@ -374,19 +483,34 @@ class DatasetStore:
         ]
         if not checked:
             return []
+        import zarr
+
         start = self._total_rows
         lengths = [c["arrays"][2].shape[0] for c in checked]
         ends = start + np.cumsum(lengths)
         stop = int(ends[-1])
-        for k, name in enumerate(("data/obs", "data/act", "data/t")):
-            arr = self._group[name]
-            arr.resize((stop, *arr.shape[1:]))
-            arr[start:stop] = np.concatenate([c["arrays"][k] for c in checked], axis=0)
         n = len(self._records)
-        ends_arr = self._group["meta/episode_ends"]
-        ends_arr.resize((n + len(checked),))
-        ends_arr[n:] = ends
-        records = self._records + [{"end": int(e), **c["meta"]} for e, c in zip(ends, checked, strict=True)]
+        # By default zarr does not write a chunk equal to the fill value everywhere (and deletes the old
+        # file); open() requires every committed chunk, so all-zero chunks are written too. The setting is
+        # taken when an array is looked up; zarr.config is process-wide, so the block holds this append's
+        # own lookups and writes only.
+        with zarr.config.set({"array.write_empty_chunks": True}):
+            data = [self._group[name] for name in _DATA]
+            # Cast to the storage dtypes here, so that the checksums cover exactly the bytes zarr stores.
+            stored = [
+                [np.ascontiguousarray(x, dtype=arr.dtype) for x, arr in zip(c["arrays"], data, strict=True)]
+                for c in checked
+            ]
+            for k, arr in enumerate(data):
+                arr.resize((stop, *arr.shape[1:]))
+                arr[start:stop] = np.concatenate([s[k] for s in stored], axis=0)
+            ends_arr = self._group["meta/episode_ends"]
+            ends_arr.resize((n + len(checked),))
+            ends_arr[n:] = ends
+        records = self._records + [
+            {"end": int(e), **c["meta"], _CRC_KEY: {name: _crc32(x) for name, x in zip(_CRC_NAMES, s, strict=True)}}
+            for e, c, s in zip(ends, checked, stored, strict=True)
+        ]
         old, self._records = self._records, records
         try:
             self._write_index()
@@ -479,7 +603,7 @@ class DatasetStore:
             raise IndexError(f"episode {i} out of range for a store of {n} episodes")
         i %= n
         a, b = self._bounds(i)
-        record = {k: v for k, v in self._records[i].items() if k != "end"}
+        record = {k: v for k, v in self._records[i].items() if k not in ("end", _CRC_KEY)}
         return {"length": b - a, **record, "parameters": dict(record["parameters"])}
 
     def __repr__(self) -> str:
@@ -489,15 +613,23 @@ class DatasetStore:
         return (int(self._records[i - 1]["end"]) if i > 0 else 0), int(self._records[i]["end"])
 
     def _episode(self, i: int, arrays=None) -> Episode:
+        # Every read of an episode's rows comes here (episode, episodes, views, filter, merge), with the
+        # rows read now or sliced from ``arrays``, the committed rows read in full by _iter_indices.
         r = self._records[i]
         a, b = self._bounds(i)
-        try:
-            if arrays is None:
-                obs, act, t = (self._group[name][a:b] for name in ("data/obs", "data/act", "data/t"))
-            else:
-                obs, act, t = (x[a:b] for x in arrays)
-        except Exception as err:  # a truncated or garbled chunk surfaces here, from any codec
-            raise DatasetError(f"{self.path}: episode {i} cannot be read ({err}); the store is corrupt") from err
+        if arrays is None:
+            obs, act, t = (self._read(name, a, b) for name in _DATA)
+        else:
+            obs, act, t = (x[a:b] for x in arrays)
+        crc = r.get(_CRC_KEY)
+        if crc is not None:  # None: written before checksums; the chunk check on open is all there is
+            for name, key, rows in zip(_DATA, _CRC_NAMES, (obs, act, t), strict=True):
+                got = _crc32(rows)
+                if got != crc[key]:
+                    raise DatasetError(
+                        f"{self.path}: episode {i}: {name} rows {a} to {b - 1} do not match their checksum "
+                        f"(crc32 {got:#010x}, {_INDEX_NAME} records {crc[key]:#010x}); the store is corrupt"
+                    )
         return Episode(
             index=i,
             obs=np.array(obs),
@@ -516,7 +648,7 @@ class DatasetStore:
 
         Raises:
             IndexError: if ``i`` is out of range.
-            DatasetError: if its chunks cannot be decoded.
+            DatasetError: if its chunks cannot be decoded or its rows do not match their checksums.
         """
         n = len(self._records)
         if not -n <= i < n:
@@ -527,6 +659,10 @@ class DatasetStore:
         """Iterate over the committed episodes, optionally of one source only.
 
         The committed rows are read once in full, so iterating a whole store costs one read per array.
+
+        Raises:
+            DatasetError: before the first episode if a chunk of the rows cannot be decoded; when an episode
+                is reached whose rows do not match their checksums (the episodes before it are yielded).
         """
         if source is not None and source not in SOURCES:
             raise ValueError(f"source must be one of {SOURCES} or None, got {source!r}")
@@ -538,10 +674,7 @@ class DatasetStore:
         if not indices:
             return
         stop = self._bounds(max(indices))[1]
-        try:
-            arrays = [self._group[name][:stop] for name in ("data/obs", "data/act", "data/t")]
-        except Exception as err:
-            raise DatasetError(f"{self.path}: data cannot be read ({err}); the store is corrupt") from err
+        arrays = [self._read(name, 0, stop) for name in _DATA]
         for i in indices:
             yield self._episode(i, arrays)
 

@@ -175,6 +175,10 @@ def _rewrite_json(path: Path, edit) -> None:
             "not strictly increasing",
         ),
         (lambda p: __import__("shutil").rmtree(p / "data" / "act"), "missing array"),
+        (
+            lambda p: _rewrite_json(p / "meta" / "index.json", lambda d: d["episodes"][0].update(crc32={"obs": -1})),
+            "corrupt checksums in episode record",
+        ),
         (lambda p: (p / "zarr.json").write_text("{not json"), "corrupt"),
     ],
 )
@@ -203,8 +207,201 @@ def test_a_garbled_chunk_is_reported_when_read(store):
     _append(store, 0, rows=30)
     chunk = next(p for p in (store.path / "data" / "obs").rglob("*") if p.is_file() and p.name != "zarr.json")
     chunk.write_bytes(b"\x01" * 7)
-    with pytest.raises(DatasetError, match="episode 0 cannot be read"):
+    with pytest.raises(DatasetError, match=r"data/obs chunk c/0/0 \(rows 0 to 29, episode 0\) cannot be decoded"):
         DatasetStore.open(store.path).episode(0)
+
+
+# ------------------------------------------------------------------ integrity: missing, truncated, rewritten chunks
+
+
+def _three_episodes(store: DatasetStore) -> None:
+    """Episodes 0, 1, 2 of 3000, 3000, 30 rows: rows 0-4095 lie in chunk 0, rows 4096-6029 in chunk 1."""
+    assert store._group["data/obs"].chunks == (4096, 2)
+    for i, (rows, source) in enumerate(((3000, "sim"), (3000, "real"), (30, "sim"))):
+        _append(store, i, source, rows=rows)
+
+
+def test_the_index_records_the_crc32_of_each_episodes_stored_rows(store):
+    import zlib
+
+    import zarr
+
+    _three_episodes(store)
+    records = json.loads((store.path / "meta" / "index.json").read_text())["episodes"]
+    group = zarr.open_group(str(store.path), mode="r")
+    start = 0
+    for r in records:
+        for name in ("obs", "act", "t"):
+            rows = group[f"data/{name}"][start : r["end"]]
+            assert rows.dtype == (np.float64 if name == "t" else np.float32)
+            assert r["crc32"][name] == zlib.crc32(np.ascontiguousarray(rows, dtype=rows.dtype.newbyteorder("<")))
+        start = r["end"]
+    # the checksums are the store's business, not metadata
+    assert set(DatasetStore.open(store.path).metadata(0)) == {
+        "length",
+        "source",
+        "robot",
+        "dt",
+        "parameters",
+        "seed",
+        "software_version",
+    }
+
+
+@pytest.mark.parametrize(
+    ("chunk", "match"),
+    [
+        ("data/obs/c/0/0", r"data/obs chunk c/0/0 \(rows 0 to 4095, episodes 0 to 1\) is missing"),
+        ("data/obs/c/1/0", r"data/obs chunk c/1/0 \(rows 4096 to 6029, episodes 1 to 2\) is missing"),
+        ("data/act/c/0/0", r"data/act chunk c/0/0 \(rows 0 to 4095, episodes 0 to 1\) is missing"),
+        ("data/t/c/1", r"data/t chunk c/1 \(rows 4096 to 6029, episodes 1 to 2\) is missing"),
+        ("meta/episode_ends/c/0", r"meta/episode_ends chunk c/0 \(rows 0 to 2, episodes 0 to 2\) is missing"),
+    ],
+)
+def test_a_deleted_chunk_is_refused_on_open(store, chunk, match):
+    _three_episodes(store)
+    (store.path / chunk).unlink()  # zarr would read it back as zeros
+    with pytest.raises(DatasetError, match=match) as info:
+        DatasetStore.open(store.path, mode="r")
+    message = str(info.value)
+    assert message.startswith(f"{store.path}: ") and message.endswith("the store is corrupt") and "\n" not in message
+
+
+def test_a_chunk_deleted_after_open_fails_the_checksum_when_read(store):
+    _three_episodes(store)
+    reader = DatasetStore.open(store.path, mode="r")
+    (store.path / "data" / "obs" / "c" / "0" / "0").unlink()
+    match = r"episode 0: data/obs rows 0 to 2999 do not match their checksum \(crc32 0x[0-9a-f]{8}, index.json"
+    with pytest.raises(DatasetError, match=match):
+        reader.episode(0)
+    with pytest.raises(DatasetError, match=match):
+        list(reader.episodes())
+
+
+@pytest.mark.parametrize(
+    ("chunk", "label"),
+    [
+        ("data/obs/c/0/0", r"data/obs chunk c/0/0 \(rows 0 to 4095, episodes 0 to 1\)"),
+        ("data/act/c/1/0", r"data/act chunk c/1/0 \(rows 4096 to 6029, episodes 1 to 2\)"),
+        ("data/t/c/0", r"data/t chunk c/0 \(rows 0 to 4095, episodes 0 to 1\)"),
+    ],
+)
+def test_a_truncated_chunk_raises_a_dataset_error_on_every_read_path(store, tmp_path, chunk, label):
+    _three_episodes(store)
+    file = store.path / chunk
+    file.write_bytes(file.read_bytes()[: file.stat().st_size // 2])
+    reader = DatasetStore.open(store.path, mode="r")  # the file exists: found when decoded
+    match = label + r" cannot be decoded \(RuntimeError: .*\); the store is corrupt$"
+    for read in (
+        lambda: reader.episode(1),
+        lambda: list(reader.episodes()),
+        lambda: list(reader.filter("real").episodes()),
+        lambda: reader.filter("real", out=tmp_path / "real.zarr"),
+        lambda: DatasetStore.merge([store.path], tmp_path / "merged.zarr"),
+    ):
+        with pytest.raises(DatasetError, match=match):
+            read()
+
+
+def test_a_truncated_episode_ends_chunk_is_refused_on_open(store):
+    _three_episodes(store)
+    file = store.path / "meta" / "episode_ends" / "c" / "0"
+    file.write_bytes(file.read_bytes()[: file.stat().st_size // 2])
+    with pytest.raises(DatasetError, match=r"meta/episode_ends chunk c/0 \(rows 0 to 2, episodes 0 to 2\) cannot be"):
+        DatasetStore.open(store.path)
+
+
+@pytest.mark.parametrize("name", ["data/obs", "data/act", "data/t"])
+def test_a_chunk_rewritten_with_other_values_fails_the_checksum_of_its_episode_only(store, tmp_path, name):
+    import zarr
+
+    _three_episodes(store)
+    # Rows 3000-3009 (episode 1, chunk 0) get other values, inside the specs, through zarr itself: the
+    # chunk is a valid one, so only the checksum can tell.
+    arr = zarr.open_group(str(store.path), mode="r+")[name]
+    rows = arr[3000:3010]
+    arr[3000:3010] = rows + 0.5 if name == "data/t" else -rows
+    assert not np.array_equal(arr[3000:3010], rows)
+    reader = DatasetStore.open(store.path, mode="r")
+    _assert_episode(reader.episode(0), 0)
+    _assert_episode(reader.episode(2), 2)
+    assert [e.index for e in reader.filter("sim").episodes()] == [0, 2]
+    match = rf"episode 1: {name} rows 3000 to 5999 do not match their checksum"
+    episodes = reader.episodes()
+    _assert_episode(next(episodes), 0)
+    with pytest.raises(DatasetError, match=match):
+        next(episodes)
+    for read in (
+        lambda: reader.episode(1),
+        lambda: reader.filter("real").episode(0),
+        lambda: reader.filter("real", out=tmp_path / "real.zarr"),
+        lambda: DatasetStore.merge([store.path], tmp_path / "merged.zarr"),
+    ):
+        with pytest.raises(DatasetError, match=match):
+            read()
+
+
+def test_a_store_without_checksums_still_reads_and_takes_new_episodes(store, tmp_path):
+    _three_episodes(store)
+    index = store.path / "meta" / "index.json"
+    assert all("crc32" in r for r in json.loads(index.read_text())["episodes"])
+
+    def strip(doc):  # what a store written before the checksums looks like
+        for r in doc["episodes"]:
+            del r["crc32"]
+
+    _rewrite_json(index, strip)
+    old = DatasetStore.open(store.path)
+    for i, ep in enumerate(old.episodes()):
+        _assert_episode(ep, i)
+    _assert_episode(old.episode(1), 1)
+    merged = DatasetStore.merge([store.path], tmp_path / "m.zarr")  # the copy gets checksums
+    assert all("crc32" in r for r in json.loads((merged.path / "meta" / "index.json").read_text())["episodes"])
+    _assert_episode(merged.episode(2), 2)
+    _append(old, 3, rows=20)
+    mixed = DatasetStore.open(store.path, mode="r")
+    assert ["crc32" in r for r in json.loads(index.read_text())["episodes"]] == [False, False, False, True]
+    for i, ep in enumerate(mixed.episodes()):
+        _assert_episode(ep, i)
+    # the chunk check on open covers old stores too
+    (store.path / "data" / "obs" / "c" / "1" / "0").unlink()
+    with pytest.raises(DatasetError, match=r"data/obs chunk c/1/0 \(rows 4096 to 6049, episodes 1 to 3\) is missing"):
+        DatasetStore.open(store.path, mode="r")
+
+
+def test_all_zero_chunks_are_written_so_that_open_can_require_them(store):
+    # zarr skips chunks equal to the fill value by default; here the actions of 5000 rows are zero
+    obs, _, t = _episode(0, 5000)
+    store.append_episode(obs, np.zeros((5000, 1)), t, source="real", dt=0.01, parameters={}, seed=None)
+    assert (store.path / "data" / "act" / "c" / "0" / "0").is_file()
+    assert (store.path / "data" / "act" / "c" / "1" / "0").is_file()
+    ep = DatasetStore.open(store.path, mode="r").episode(0)
+    assert ep.act.shape == (5000, 1) and not ep.act.any()
+    (store.path / "data" / "act" / "c" / "1" / "0").unlink()
+    with pytest.raises(DatasetError, match=r"data/act chunk c/1/0 \(rows 4096 to 4999, episode 0\) is missing"):
+        DatasetStore.open(store.path, mode="r")
+
+
+def test_left_over_chunks_past_the_commit_are_not_required(store, monkeypatch):
+    _append(store, 0, rows=30)
+
+    def fail():
+        raise KeyboardInterrupt  # a kill between the data writes and the commit
+
+    monkeypatch.setattr(store, "_write_index", fail)
+    with pytest.raises(KeyboardInterrupt):
+        _append(store, 1, rows=5000)  # rows 30-5029: chunk 1 holds left-over rows only
+    monkeypatch.undo()
+    left_over = [store.path / "data" / name for name in ("obs/c/1/0", "act/c/1/0", "t/c/1")]
+    for file in left_over:
+        file.unlink()  # exists, or unlink raises
+    reopened = DatasetStore.open(store.path)
+    assert len(reopened) == 1
+    _assert_episode(reopened.episode(0), 0)
+    _append(reopened, 2, rows=12)
+    final = DatasetStore.open(store.path, mode="r")
+    assert [e.index for e in final.episodes()] == [0, 1]
+    _assert_episode(final.episode(1), 2)
 
 
 def test_an_append_interrupted_before_its_commit_leaves_earlier_episodes(store, monkeypatch):
