@@ -386,8 +386,11 @@ class NeuralODE(nn.Module):
             raise FileNotFoundError(f"no checkpoint at {path}")
         try:
             payload = torch.load(path, map_location=map_location, weights_only=True)
-        except Exception as err:  # pickle, zip and torch errors alike
-            raise ValueError(f"{path} is not a readable checkpoint ({err})") from None
+        except Exception as err:  # pickle, zip and torch errors alike: chained for debugging, kept out of the message
+            raise ValueError(
+                f"{path} is not a readable checkpoint: not a file written by softsim train or NeuralODE.save, "
+                "or truncated or corrupt"
+            ) from err
         if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"{path} is not a softsim Neural ODE checkpoint")
         if payload.get("format_version") != CHECKPOINT_VERSION:

@@ -33,7 +33,12 @@ def _ints(text: str) -> tuple[int, ...]:
 
 def add_cli(sub) -> None:
     """Register ``softsim train --data STORE [--weight W] ... --out CKPT``."""
-    p = sub.add_parser("train", help="train a Neural ODE on dataset stores", description=__doc__.splitlines()[0])
+    p = sub.add_parser(
+        "train",
+        help="train a Neural ODE on dataset stores",
+        description="Fit (or fine-tune) a Neural ODE on one or more dataset stores; each --weight applies to the "
+        "--data just before it (default 1).",
+    )
     p.add_argument("--data", action=_DataAction, required=True, metavar="STORE", help="dataset store (repeatable)")
     p.add_argument(
         "--weight",
@@ -76,5 +81,8 @@ def _run(args) -> int:
         result = fine_tune(args.init, sources, **common)
     else:
         result = train(sources, hidden=args.hidden, **common)
-    print(f"wrote {result.checkpoint}: validation loss {result.initial_val_loss:.4g} -> {result.best_val_loss:.4g}")
+    print(
+        f"wrote {result.checkpoint}: validation loss (normalised MSE) {result.initial_val_loss:.4g} -> "
+        f"{result.best_val_loss:.4g}"
+    )
     return 0

@@ -31,6 +31,7 @@ from control.conformal import ConformalBound, calibrate, rollout_scores
 from control.node import NeuralODE
 from softsim.datagen import StateMap
 from softsim.datasets import DatasetStore, DatasetView
+from softsim.paths import output_file
 
 _DT_RTOL = 1e-9  # episodes of one model must share one control period
 
@@ -318,6 +319,50 @@ def _check_schedule(horizons, epochs) -> tuple[tuple[int, ...], tuple[int, ...]]
     return horizons, epochs
 
 
+_NORMALISED = (
+    "normalised MSE: each state component's rollout error in units of its training std, squared and averaged "
+    "over components and steps"
+)
+"""What the logged losses are (:func:`_rollout_loss`): dimensionless, so that metres and radians add up."""
+
+
+def _state_units(smap: StateMap, obs_spec) -> tuple[str | None, ...]:
+    """Unit of each state component, for the log (``None`` where the store's spec does not say).
+
+    A state has the unit of the observation of the same name (the identity map passes every observation
+    on); one that a map derives under a new name, such as a finite-difference velocity, has none recorded.
+    """
+    units = dict(zip(obs_spec.names, obs_spec.units, strict=True))
+    return tuple(units.get(name) for name in smap.names)
+
+
+def _unit_label(units) -> str:
+    """``[m]`` for components of one known unit, else the units a norm over them mixes."""
+    known = sorted({u for u in units if u is not None})
+    if len(known) == 1 and None not in units:
+        return f"[{known[0]}]"
+    return "[mixed units: " + ", ".join(known + (["unrecorded"] if None in units else [])) + "]"
+
+
+def _rmse_report(rmse: np.ndarray, names, units) -> list[str]:
+    """Log lines of the open-loop RMSE ``(H, n)``: per unit, the RMS of the error's norm over its components."""
+    H = rmse.shape[0]
+    steps = sorted({0, H // 4, H // 2, H - 1})
+    by_unit: dict[str | None, list[int]] = {}
+    for i, unit in enumerate(units):
+        by_unit.setdefault(unit, []).append(i)
+    lines = [
+        f"open-loop RMSE on held-out episodes at steps {', '.join(str(j + 1) for j in steps)} (per unit: RMS of "
+        "the error's norm over the components in that unit)"
+    ]
+    for unit, idx in by_unit.items():
+        named = [names[i] for i in idx]
+        which = ", ".join(named) if len(named) <= 4 else f"{named[0]}, ..., {named[-1]} ({len(named)} components)"
+        values = ", ".join(f"{np.sqrt((rmse[j, idx] ** 2).sum()):.4g}" for j in steps)
+        lines.append(f"  {which} {'[unit not recorded]' if unit is None else f'[{unit}]'}: {values}")
+    return lines
+
+
 # ------------------------------------------------------------------------------------------ fitting
 
 
@@ -437,6 +482,27 @@ def fine_tune(
     )
 
 
+def _group_bounds(model, smap: StateMap, x0, U, X, *, alpha: float, units, log) -> dict[str, dict | None]:
+    """A conformal bound per component group of the state map (``extra["conformal_groups"]``).
+
+    Each is calibrated on the same held-out windows as the whole-state bound; a group with too few
+    windows for the level maps to ``None``, so that a scene asking for it says why it cannot run.
+    """
+    out = {}
+    for name, components in smap.groups:
+        try:
+            scores = rollout_scores(model, x0, U, X, components=components)
+            group = calibrate(scores, alpha=alpha, components=components)
+        except ValueError as err:
+            log(f"no conformal bound on {name}: {err}")
+            out[name] = None
+            continue
+        label = _unit_label([units[c] for c in components])
+        log(f"conformal eps on {name} {label}: step 1 {group.eps[0]:.4g}, step {len(group.eps)} {group.eps[-1]:.4g}")
+        out[name] = group.to_dict()
+    return out
+
+
 def _fit(
     model,
     sources,
@@ -459,6 +525,7 @@ def _fit(
     log,
 ) -> TrainResult:
     say = log or (lambda _line: None)
+    out = output_file(out, what="checkpoint")
     horizons, epochs = _check_schedule(horizons, epochs)
     for name, v in (("batch_size", batch_size), ("patience", patience), ("seed", seed)):
         if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "seed" else 1):
@@ -517,7 +584,7 @@ def _fit(
     if v_starts.size == 0:
         raise ValueError(f"no validation episode is longer than the last horizon {horizons[-1]}")
     initial_val = _val_loss(model.eval(), val_pool, v_starts, v_w, horizons[-1])
-    say(f"initial validation loss at horizon {horizons[-1]}: {initial_val:.4g}")
+    say(f"initial validation loss at horizon {horizons[-1]}: {initial_val:.4g} ({_NORMALISED})")
     for stage, (H, stage_epochs) in enumerate(zip(horizons, epochs, strict=True)):
         starts, w = train_pool.windows(H)
         if starts.size == 0:
@@ -542,7 +609,10 @@ def _fit(
             history.append(
                 {"stage": stage, "horizon": H, "epoch": epoch, "train_loss": total / batch_count, "val_loss": val}
             )
-            say(f"stage {stage} (H={H}) epoch {epoch}: train {total / batch_count:.4g}, validation {val:.4g}")
+            say(
+                f"stage {stage} (H={H}) epoch {epoch}: train loss {total / batch_count:.4g}, validation loss "
+                f"{val:.4g} (normalised MSE)"
+            )
             if val < best:
                 best, best_state, stale = val, copy.deepcopy(model.state_dict()), 0
             else:
@@ -555,18 +625,20 @@ def _fit(
     # ---- report and calibration on held-out episodes
     H = horizons[-1]
     rmse = evaluate(model, report_set, horizon=H)
-    say(
-        "open-loop RMSE on held-out episodes ("
-        + ", ".join(f"step {j + 1}: {np.sqrt((rmse[j] ** 2).sum()):.4g}" for j in sorted({0, H // 4, H // 2, H - 1}))
-        + ")"
-    )
+    units = _state_units(smap, sources[0][0].obs_spec)
+    for line in _rmse_report(rmse, smap.names, units):
+        say(line)
     x0, U, X = make_windows(report_set, H)
     try:
         bound = calibrate(rollout_scores(model, x0, U, X), alpha=alpha)
-        say(f"conformal eps (alpha={alpha}, n={bound.n}): step 1 {bound.eps[0]:.4g}, step {H} {bound.eps[-1]:.4g}")
+        say(
+            f"conformal eps on the whole state's error norm {_unit_label(units)} (alpha={alpha}, n={bound.n}): "
+            f"step 1 {bound.eps[0]:.4g}, step {H} {bound.eps[-1]:.4g}"
+        )
     except ValueError as err:
         bound = None
         say(f"no conformal bound: {err}")
+    group_bounds = _group_bounds(model, smap, x0, U, X, alpha=alpha, units=units, log=say)
 
     def ids(trajs):
         return [(t.store, t.episode) for t in trajs]
@@ -584,6 +656,7 @@ def _fit(
         },
         "horizon_rmse": rmse.tolist(),
         "conformal": None if bound is None else bound.to_dict(),
+        "conformal_groups": group_bounds,
     }
     out = Path(out)
     model.save(

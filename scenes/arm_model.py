@@ -218,8 +218,8 @@ def build_arm_model(
     registry entry (softsim.arm.datagen: command box, slew limit, hold times, parameter ranges), trains
     a Neural ODE on them over the horizon curriculum, and saves the checkpoint with its held-out
     open-loop report and conformal bounds: ``extra["conformal"]`` over the whole state (as
-    :func:`control.training.train` calibrates it) and ``extra["conformal_tip"]`` over the tip position
-    only (components 0-2, [m]), the one a safe set on the tip needs.
+    :func:`control.training.train` calibrates it) and ``extra["conformal_groups"]["tip_position"]`` over
+    the tip position only (components 0-2, [m]), the one a safe set on the tip needs.
 
     Args:
         cache_dir: cache directory (created if missing).
@@ -252,7 +252,7 @@ def build_arm_model(
         "train_wall_s": train_wall,
         "tip_rmse_m": {str(t): v for t, v in tip_rmse(result.horizon_rmse, arm_datagen.CONTROL_DT).items()},
     }
-    _save(result, [store], out, report)
+    _save(result, out, report)
     partial.unlink(missing_ok=True)
     say(format_report(report))
     return out
@@ -274,8 +274,8 @@ def fine_tune_arm_model(
 
     A thin layer over :func:`control.training.fine_tune`: the checkpoint's architecture and normalisation
     are kept, its curriculum horizons are reused unless ``horizons`` is given, and the tip-position bound
-    ``extra["conformal_tip"]`` is recalibrated on the new data's test episodes, as ``extra["conformal"]``
-    is by ``fine_tune``.
+    ``extra["conformal_groups"]["tip_position"]`` is recalibrated on the new data's test episodes with
+    ``extra["conformal"]``, as ``fine_tune`` does.
 
     Args:
         checkpoint: the arm model to start from (e.g. :func:`build_arm_model`'s result).
@@ -319,7 +319,7 @@ def fine_tune_arm_model(
         "train_wall_s": time.perf_counter() - wall,
         "tip_rmse_m": {str(t): v for t, v in tip_rmse(result.horizon_rmse, arm_datagen.CONTROL_DT).items()},
     }
-    _save(result, _store_list(stores), out, report)
+    _save(result, out, report)
     partial.unlink(missing_ok=True)
     say(
         "open-loop tip-position RMSE on held-out episodes: "
@@ -345,6 +345,88 @@ def evaluate_tip(model, store, *, times: Sequence[float] = REPORT_TIMES) -> dict
     trajs, dt, _smap = load_trajectories(store)
     horizon = max(round(float(t) / dt) for t in times)
     return tip_rmse(evaluate(model, trajs, horizon=horizon), dt, times)
+
+
+FRESH_SEED = 1
+"""Run seed of the fresh episodes a shipped model is checked on (the recipe's data use seed 0)."""
+
+FRESH_EPISODES = 8
+"""How many fresh episodes (of the recipe's length) a shipped model is checked on."""
+
+
+def fresh_tip_rmse(
+    model,
+    *,
+    episodes: int = FRESH_EPISODES,
+    seconds: float = DEFAULT_RECIPE.seconds,
+    seed: int = FRESH_SEED,
+    device=None,
+) -> dict[float, float]:
+    """Open-loop tip-position RMSE [m] of ``model`` on episodes generated now, none of which it saw.
+
+    The episodes are the recipe's kind (the arm's registry entry: randomised arms, its excitation), drawn
+    with run seed ``seed`` into a temporary store; horizons as :data:`REPORT_TIMES` up to the model's
+    recorded report horizon.
+    """
+    import tempfile
+
+    from control.node import NeuralODE
+    from softsim.datagen import generate
+
+    if not isinstance(model, NeuralODE):
+        model = NeuralODE.load(model, robot="arm")
+    horizon = int(model.extra.get("arm_model", {}).get("report_horizon") or len(model.extra["horizon_rmse"]))
+    times = [t for t in REPORT_TIMES if round(t / arm_datagen.CONTROL_DT) <= horizon]
+    with tempfile.TemporaryDirectory(prefix="softsim-fresh-") as tmp:
+        store = Path(tmp) / "fresh.zarr"
+        generate(
+            arm_datagen.ENTRY,
+            episodes=episodes,
+            seconds=seconds,
+            out=store,
+            device=device,
+            seed=seed,
+            world_count=episodes,
+            progress=False,
+        )
+        return evaluate_tip(model, store, times=times)
+
+
+def ship_record(checkpoint, recipe: ArmModelRecipe, *, scene: str, command: str, device: str) -> dict:
+    """The provenance of a checkpoint built with ``recipe`` for shipping (:func:`scenes.shipped.write`).
+
+    Holds the recipe and its key, the versions and device that built it, the command that rebuilds it,
+    the build's measured times, the held-out tip RMSE of training and that on fresh episodes
+    (:func:`fresh_tip_rmse`).
+    """
+    from control.node import NeuralODE
+    from softsim.provenance import provenance
+
+    model = NeuralODE.load(checkpoint, robot="arm")
+    report = model.extra.get("arm_model") or {}
+    return {
+        "scene": scene,
+        "recipe": recipe.description(),
+        "model_key": recipe.model_key,
+        "built_with": provenance(device),
+        "rebuild_command": command,
+        "datagen": report.get("datagen"),
+        "train_cpu_s": report.get("train_cpu_s"),
+        "train_wall_s": report.get("train_wall_s"),
+        "held_out_tip_rmse_m": report.get("tip_rmse_m"),
+        "fresh_tip_rmse_m": {str(t): v for t, v in fresh_tip_rmse(model, device=device).items()},
+        "fresh_episodes": {"episodes": FRESH_EPISODES, "seconds": DEFAULT_RECIPE.seconds, "seed": FRESH_SEED},
+    }
+
+
+def portable_description(description: dict) -> dict:
+    """A recipe description without the softsim version: what a shipped model is compared on.
+
+    The version is part of the cache key (a new release regenerates the cache), but a shipped model stays
+    valid across releases that leave its recipe alone; the check on fresh episodes guards the simulator.
+    """
+    data = {k: v for k, v in description["data"].items() if k != "softsim"}
+    return {**description, "data": data}
 
 
 def format_report(report: dict) -> str:
@@ -414,48 +496,18 @@ def _train(store, recipe: ArmModelRecipe, *, out: Path, device, log):
     return result, time.process_time() - cpu, time.perf_counter() - wall
 
 
-def _save(result, stores, out: Path, report: dict) -> None:
-    """Add the tip-position bound and the build report to the checkpoint and write it to ``out``.
+def _save(result, out: Path, report: dict) -> None:
+    """Add the build report to the checkpoint training wrote and save it to ``out`` (and ``.json``).
 
-    The bound is calibrated on the windows the training report used: the test episodes (their ``real``
-    ones if there are any, as in :func:`control.training.train`), else the validation episodes.
+    The tip-position bound the scenes need is in the checkpoint already: training calibrates one per
+    group of the arm's state map (``extra["conformal_groups"]["tip_position"]``).
     """
-    from control.conformal import calibrate, rollout_scores
-    from control.training import load_trajectories, make_windows
-
     model = result.model
-    stores = stores if isinstance(stores, list) else [stores]
-    trajs = {}
-    for i, store in enumerate(stores):
-        for t in load_trajectories(store, store_index=i)[0]:
-            trajs[(t.store, t.episode)] = t
-    held_out = [trajs[tuple(k)] for k in result.split["test"]] or [trajs[tuple(k)] for k in result.split["val"]]
-    test = [t for t in held_out if t.source == "real"] or held_out
     horizon = len(result.horizon_rmse)
-    x0, U, X = make_windows(test, horizon)
     extra = dict(model.extra)
-    try:
-        bound = calibrate(rollout_scores(model, x0, U, X, components=TIP), alpha=_alpha(model), components=TIP)
-        extra["conformal_tip"] = bound.to_dict()
-    except ValueError:  # too few test windows for the level: the checkpoint says so by leaving it out
-        extra["conformal_tip"] = None
     extra["arm_model"] = {**report, "report_horizon": horizon}
     model.save(out, robot=model.robot, state_names=model.state_names, action_names=model.action_names, extra=extra)
     out.with_suffix(".json").write_text(json.dumps(report, indent=1, sort_keys=True))
-
-
-def _store_list(stores) -> list:
-    """The stores of ``stores`` as :func:`control.training.fine_tune` takes it, in order, without weights."""
-    if isinstance(stores, tuple) and not (len(stores) == 2 and isinstance(stores[1], int | float)):
-        stores = list(stores)
-    elif not isinstance(stores, list):
-        stores = [stores]
-    return [item[0] if isinstance(item, tuple) else item for item in stores]
-
-
-def _alpha(model) -> float:
-    conformal = model.extra.get("conformal")
-    return float(conformal["alpha"]) if conformal else 0.05
 
 
 def main(argv: Sequence[str] | None = None) -> int:

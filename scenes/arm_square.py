@@ -21,6 +21,7 @@ docs/scenes.md describes the scene, the pieces between plant and controller, and
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -35,12 +36,15 @@ import torch
 from control.baselines import PID, PassThroughFilter
 from control.conformal import ConformalBound
 from control.controller import GenericController
-from control.safety import AdaptiveCBF, SafeSet, Tube
+from control.paper_cbf import PaperCBF
+from control.safety import FALLBACKS, AdaptiveCBF, SafeSet, Tube
 from control.sbmpc import SBMPC, QuadraticCost
+from scenes import shipped
 from softsim.arm import datagen as arm_datagen
 from softsim.arm.config import CameraConfig, RodArmConfig
 from softsim.arm.kernels import TENDON_COUNT
 from softsim.params import check_nonnegative, check_positive, check_scalar
+from softsim.paths import input_file, output_dir, output_file
 
 __all__ = [
     "CONTROLLERS",
@@ -67,6 +71,9 @@ __all__ = [
 
 PLANTS = ("sim",)
 """Plants the scene runs on: ``sim`` is the Warp arm (``softsim.arm.plant.ArmPlant``)."""
+
+CBF_FORMS = ("robust", "paper")
+"""The CBF conditions the scene's filter can use (ControllerConfig.cbf_form)."""
 
 CONTROLLERS = ("sbmpc-cbf", "no-cbf", "pid")
 """The controllers compared, in table order: ours, ours without the CBF, PID."""
@@ -192,6 +199,21 @@ class PhasedTube(SafeSet):
             return self.lead_tube.h(x)
         return torch.where(s < self.lead_in_steps, self.lead_tube.h(x), self.square_tube.h(x))
 
+    def h_and_grad(self, x, *, step=None):
+        if step is None:
+            raise ValueError("PhasedTube needs step (the control-period index of each state)")
+        if isinstance(step, int | np.integer):
+            return (self.lead_tube if step < self.lead_in_steps else self.square_tube).h_and_grad(x)
+        s = torch.as_tensor(step, device=x.device)
+        first, last = (int(v) for v in torch.aminmax(s))
+        if first >= self.lead_in_steps:
+            return self.square_tube.h_and_grad(x)
+        if last < self.lead_in_steps:
+            return self.lead_tube.h_and_grad(x)
+        (h_lead, g_lead), (h_square, g_square) = self.lead_tube.h_and_grad(x), self.square_tube.h_and_grad(x)
+        lead = s < self.lead_in_steps
+        return torch.where(lead, h_lead, h_square), torch.where(lead[..., None], g_lead, g_square)
+
     def tsf(self, xy, steps) -> np.ndarray:
         """TSF [m] of tip positions ``xy`` (..., 2) at control periods ``steps`` (broadcastable)."""
         x = torch.as_tensor(np.asarray(xy, dtype=np.float64))
@@ -294,6 +316,14 @@ class ControllerConfig:
     fallback_tolerance: float = 0.0
     """The CBF's fallback takes the candidate nearest the optimum among those within this much [m] of the
     largest smallest TSF (control.safety.AdaptiveCBF; 0: the largest smallest TSF itself). [choice]"""
+    cbf_form: str = "robust"
+    """The filter's condition: ``"robust"`` (control.safety.AdaptiveCBF) or ``"paper"``
+    (control.paper_cbf.PaperCBF, the paper's Phi + Pi >= 0). [choice]"""
+    check_horizon: int | None = None
+    """Predicted periods the CBF condition is checked on (AdaptiveCBF.check_horizon; None: the whole
+    horizon). [choice]"""
+    fallback: str = "least_unsafe"
+    """What the CBF applies when no candidate is admissible (AdaptiveCBF.fallback). [choice]"""
     pid_gains: tuple[float, float, float] = (1.5, 10.0, 0.0)
     """PID kp [rad/m], ki [rad/(m s)], kd [rad s/m] from the tip's (x, y) error to the bending command.
     The first mode's resonance (zeta = 0.05, a peak of 10) and 40 ms of stepper and sampling lag make the
@@ -328,6 +358,14 @@ class ControllerConfig:
             check_nonnegative(f"pid_gains {name}", g, "")
         check_nonnegative("pid_feedforward", self.pid_feedforward, "rad/m")
         check_nonnegative("fallback_tolerance", self.fallback_tolerance, "m")
+        if self.cbf_form not in CBF_FORMS:
+            raise ValueError(f"cbf_form = {self.cbf_form!r} must be one of {CBF_FORMS}")
+        if self.check_horizon is not None and not (
+            isinstance(self.check_horizon, int) and 1 <= self.check_horizon <= self.horizon
+        ):
+            raise ValueError(f"check_horizon = {self.check_horizon!r} must be an integer in [1, horizon]")
+        if self.fallback not in FALLBACKS:
+            raise ValueError(f"fallback = {self.fallback!r} must be one of {FALLBACKS}")
 
 
 class _CameraMismatch:
@@ -363,17 +401,26 @@ class _CameraMismatch:
         xo = torch.as_tensor(observed_state, dtype=torch.float64).reshape(-1)[:2]
         if self.measured_tip is not None:
             xo = torch.as_tensor(self.measured_tip, dtype=torch.float64).reshape(-1)[:2]
-        xp = torch.as_tensor(predicted_state, dtype=torch.float64).reshape(-1)[:2]
+        predicted = torch.as_tensor(predicted_state, dtype=torch.float64).reshape(-1)
+        xp = predicted[:2]
         r = xo - xp
         if self._innovation is None:
             self._innovation = r
         else:
             self._innovation = self._innovation + self.smoothing * (r - self._innovation)
-        return super().update(xp + self._innovation, xp)
+        # the whole state, with the averaged innovation on (x, y) alone: the same error norm, and the state a
+        # filter that reads h at the observed state (PaperCBF) needs
+        observed = predicted.clone()
+        observed[:2] = xp + self._innovation
+        return super().update(observed, predicted)
 
 
 class _TipCBF(_CameraMismatch, AdaptiveCBF):
     """:class:`AdaptiveCBF` adapting its mismatch estimate to the camera's tip (x, y) error."""
+
+
+class _TipPaperCBF(_CameraMismatch, PaperCBF):
+    """:class:`control.paper_cbf.PaperCBF` adapting to the camera's tip (x, y) error, as :class:`_TipCBF`."""
 
 
 class _TipPassThrough(_CameraMismatch, PassThroughFilter):
@@ -559,7 +606,8 @@ def tendon_directions(arm: RodArmConfig) -> np.ndarray:
 def tip_eps(model, horizon: int) -> np.ndarray:
     """The checkpoint's conformal bound eps_j (j = 1..horizon) on the tip's (x, y) prediction error [m].
 
-    Reads ``extra["conformal_tip"]`` (the tip-position bound scenes.arm_model stores), else
+    Reads the tip-position bound training calibrates (``extra["conformal_groups"]["tip_position"]``, from
+    the arm's state map), else ``extra["conformal_tip"]`` (checkpoints of softsim 0.1.2 and earlier), else
     ``extra["conformal"]``. A bound on a superset of (x, y), such as the tip position (x, y, z), bounds
     the (x, y) error too; one over the whole state (metres, metres per second and radians together) is
     refused: its norm is not a length.
@@ -569,15 +617,16 @@ def tip_eps(model, horizon: int) -> np.ndarray:
             the horizon.
     """
     extra = getattr(model, "extra", {}) or {}
-    for key in ("conformal_tip", "conformal"):
-        if extra.get(key):
-            bound = ConformalBound.from_dict(extra[key])
+    candidates = [(extra.get("conformal_groups") or {}).get("tip_position"), extra.get("conformal_tip")]
+    for stored in [*candidates, extra.get("conformal")]:
+        if stored:
+            bound = ConformalBound.from_dict(stored)
             if bound.components is not None and {0, 1} <= set(bound.components):
                 break
     else:
         raise ValueError(
-            "the checkpoint carries no conformal bound on the tip position (extra['conformal_tip'] or "
-            "extra['conformal'] with components including 0 and 1); build it with scenes.arm_model"
+            "the checkpoint carries no conformal bound on the tip position; train it with `softsim train` on "
+            "arm data (softsim 0.1.3 or later calibrates one), with too few held-out windows it has none"
         )
     if bound.horizon < horizon:
         raise ValueError(f"the checkpoint's tip bound covers {bound.horizon} steps, the horizon is {horizon}")
@@ -604,9 +653,11 @@ class _Group:
     prediction_error: list = field(default_factory=list)  # (W,) one-step tip error [m]
     mismatch: list = field(default_factory=list)  # (W,) the CBF's delta_hat [m]
     predicted: list = field(default_factory=list)  # (W, H, 2) the chosen candidate's tip (x, y) [m]
+    degraded: list = field(default_factory=list)  # (W,) bool: the CBF's monitor flagged the period
 
-    def append_period(self, spent, intervened, fallback, err, mismatch, predicted) -> None:
+    def append_period(self, spent, intervened, fallback, err, mismatch, predicted, degraded=None) -> None:
         """Keep one period's per-trial controller records."""
+        self.degraded.append(np.zeros(len(spent), dtype=bool) if degraded is None else np.asarray(degraded, bool))
         self.step_s.append(np.asarray(spent, dtype=np.float64))
         self.intervened.append(np.asarray(intervened, dtype=bool))
         self.fallback.append(np.asarray(fallback, dtype=bool))
@@ -663,14 +714,18 @@ def _mpc_controller(view, cost, tube, eps, settings: ControllerConfig, *, safety
         generator=torch.Generator(device).manual_seed(seed),
     )
     if safety:
-        safety_filter = _TipCBF(
+        form = {"robust": (_TipCBF, {"error_growth": settings.error_growth}), "paper": (_TipPaperCBF, {})}
+        cls, specific = form[settings.cbf_form]
+        safety_filter = cls(
             tube,
             gamma=settings.gamma,
             eps=eps,
             adapt_rate=settings.adapt_rate,
-            error_growth=settings.error_growth,
             fallback_tolerance=settings.fallback_tolerance,
+            check_horizon=settings.check_horizon,
+            fallback=settings.fallback,
             smoothing=settings.mismatch_smoothing,
+            **specific,
         )
     else:
         safety_filter = _TipPassThrough(tube, smoothing=settings.mismatch_smoothing)
@@ -866,7 +921,7 @@ def simulate(
             draw_s.append(time.perf_counter() - t0)
         offsets = [est.offset for est in g.observers] if settings.offset_gain > 0 else None
         share = shared.run(g.views, xs, Us, offsets) / trials
-        actions, spent, intervened, fallback, err, mismatch, predicted = [], [], [], [], [], [], []
+        actions, spent, intervened, fallback, err, mismatch, predicted, degraded = [], [], [], [], [], [], [], []
         for c, x, drawn in zip(g.controllers, xs, draw_s, strict=True):
             t0 = time.perf_counter()
             u, record = c.step(x)
@@ -876,8 +931,9 @@ def simulate(
             fallback.append(record.fallback)
             err.append(record.prediction_error)
             mismatch.append(getattr(c.safety_filter, "mismatch", math.nan))
+            degraded.append(bool(getattr(c.safety_filter, "degraded", False)))
             predicted.append(c.mapping.predictions[record.chosen_index, :, :2].double().cpu().numpy())
-        g.append_period(spent, intervened, fallback, err, mismatch, predicted)
+        g.append_period(spent, intervened, fallback, err, mismatch, predicted, degraded)
         return np.array(actions)
 
     def observe_step(g: _Group, k: int) -> None:
@@ -899,7 +955,7 @@ def simulate(
     if collect:
         frames.append((groups[0].plant.node_positions()[0], groups[0].plant.state.tendon_tension.numpy()[0]))
     bar = tqdm(total=steps, unit="period", disable=not progress, desc="arm-square")
-    with _plant_executor(device) as pool:
+    with bar, _plant_executor(device) as pool:  # the bar ends its line on an interruption too
         for k in range(steps):
             cost.set_reference(ref_full[k + 1 : k + H + 1])
             for g in groups:
@@ -911,7 +967,6 @@ def simulate(
             bar.update(1)
         for g in groups:
             observe_step(g, steps)
-    bar.close()
     result = {
         "parameters": parameters,
         "steps": steps,
@@ -930,6 +985,7 @@ def simulate(
                 "prediction_error": np.stack(g.prediction_error, axis=1),
                 "mismatch": np.stack(g.mismatch, axis=1),
                 "predicted": np.stack(g.predicted, axis=1),  # (W, T, H, 2)
+                "degraded": np.stack(g.degraded, axis=1),  # (W, T)
             }
             for g in groups
         },
@@ -951,10 +1007,38 @@ def record_result(recorder, result: dict, task: SquareTask) -> None:
         recorder.log_scalars("tsf", [1e3 * float(g["tsf"][0, k]) for g in groups])
 
 
+@contextlib.contextmanager
+def _interrupts_ignored():
+    """SIGINT ignored while worker processes are spawned, so that they inherit that.
+
+    Ctrl-C reaches the whole process group; a Python started with SIGINT ignored never raises
+    KeyboardInterrupt, so the workers print nothing and the parent stops them. Outside the main thread
+    (where signal handlers cannot be set) this does nothing.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _simulate_lane(model_path: str, threads: int, kwargs: dict) -> dict:
     """:func:`simulate` in a worker process: one torch thread, the model loaded from its checkpoint."""
+    import threading
+
+    from tqdm import tqdm
+
     from control.node import NeuralODE
 
+    # tqdm's default lock is a multiprocessing semaphore, even for a disabled bar; a worker stopped on
+    # Ctrl-C would leave it behind (and the resource tracker warn). A worker draws no bar: a thread lock.
+    tqdm.set_lock(threading.RLock())
     torch.set_num_threads(threads)
     net = NeuralODE.load(model_path, robot="arm", state_dim=STATE_DIM, action_dim=ACTION_DIM)
     return simulate(net, **kwargs)
@@ -980,12 +1064,23 @@ def simulate_lanes(model_path, *, processes: int, progress: bool = False, keep_f
     if len(lanes) == 1:
         return simulate(net, controllers=controllers, progress=progress, keep_frames=keep_frames, **kwargs)
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=len(lanes) - 1, mp_context=context) as pool:
-        futures = [
-            pool.submit(_simulate_lane, str(model_path), 1, {**kwargs, "controllers": lane}) for lane in lanes[1:]
-        ]
+    before = set(multiprocessing.active_children())
+    pool = ProcessPoolExecutor(max_workers=len(lanes) - 1, mp_context=context)
+    workers: set = set()
+    try:
+        with _interrupts_ignored():  # workers start with Ctrl-C ignored: the parent alone handles it
+            futures = [
+                pool.submit(_simulate_lane, str(model_path), 1, {**kwargs, "controllers": lane}) for lane in lanes[1:]
+            ]
+            workers = set(multiprocessing.active_children()) - before
         first = simulate(net, controllers=lanes[0], progress=progress, keep_frames=keep_frames, **kwargs)
         others = [f.result() for f in futures]
+    except BaseException:  # Ctrl-C or an error here: the other lanes' work is lost, stop it now
+        for process in workers:
+            process.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)  # joins the pool's threads, closes its queues
+        raise
+    pool.shutdown()
     results = [first, *others]
     merged = {k: v for k, v in first.items() if k not in ("groups", "eps", "rollout_misses")}
     merged["eps"] = next((r["eps"] for r in results if r["eps"] is not None), None)
@@ -1023,6 +1118,7 @@ def summarize(result: dict, task: SquareTask) -> dict:
                     "violations": int((tsf[w] < 0).sum()),
                     "interventions": int(g["intervened"][w].sum()),
                     "fallbacks": int(g["fallback"][w].sum()),
+                    "degraded": int(g["degraded"][w].sum()),
                     "step_ms": float(np.median(step_ms[w])),
                     "step_ms_p90": float(np.percentile(step_ms[w], 90)),
                     "parameters": result["parameters"][w],
@@ -1037,6 +1133,7 @@ def summarize(result: dict, task: SquareTask) -> dict:
                 "violating_trials": int(((tsf < 0).any(axis=1)).sum()),
                 "interventions": int(g["intervened"].sum()),
                 "fallbacks": int(g["fallback"].sum()),
+                "degraded": int(g["degraded"].sum()),
                 "step_ms": float(np.median(step_ms)),
                 "step_ms_p90": float(np.percentile(step_ms, 90)),
             },
@@ -1082,8 +1179,12 @@ def tube_outlines(task: SquareTask, *, resolution: float = 2.5e-4) -> dict[str, 
     return out
 
 
-def plot_tsf(metrics: dict, result: dict, path) -> None:
-    """Box plot of the TSF over every period of every trial, per controller, with each trial's minimum."""
+def plot_tsf(metrics: dict, result: dict, task: SquareTask, path) -> None:
+    """Box plot of the TSF over every period of every trial, per controller, with each trial's minimum.
+
+    The TSF is ``task.tube_radius - dist(tip, path)``, as the y label says; the legend lies below the axes,
+    clear of the lines at 0 and at the paper's TSF min.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -1091,7 +1192,7 @@ def plot_tsf(metrics: dict, result: dict, path) -> None:
 
     names = list(result["groups"])
     data = [result["groups"][n]["tsf"].ravel() * 1e3 for n in names]
-    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(names), 4.2))
+    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(names), 4.6), layout="constrained")
     ax.boxplot(data, whis=(0, 100), widths=0.5, showfliers=False)
     ax.set_xticks(range(1, len(names) + 1), names)
     for i, n in enumerate(names):
@@ -1100,12 +1201,12 @@ def plot_tsf(metrics: dict, result: dict, path) -> None:
             np.full(len(mins), i + 1.3), mins, "v", color="tab:red", ms=4, label="trial minimum" if i == 0 else None
         )
     ax.axhline(0.0, color="k", lw=0.8)
-    ax.axhline(0.70, color="tab:green", lw=0.8, ls="--", label="paper's TSF min (0.70 mm)")
-    ax.set_ylabel("TSF [mm] (10 mm - distance from the path)")
+    paper = PAPER["tsf_min_mm"]
+    ax.axhline(paper, color="tab:green", lw=0.8, ls="--", label=f"paper's TSF min ({paper:.2f} mm)")
+    ax.set_ylabel(f"TSF [mm] ({1e3 * task.tube_radius:g} mm - distance from the path)")
     ax.set_title(f"arm-square: TSF over {len(metrics[names[0]]['trials'])} trials (whiskers: min, max)")
-    ax.legend(loc="lower left", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.legend(loc="outside lower center", ncols=2, fontsize=8)
+    fig.savefig(path, dpi=120, bbox_inches="tight")  # "tight": a legend wider than a narrow figure stays in
     plt.close(fig)
 
 
@@ -1138,7 +1239,7 @@ def plot_trajectories(result: dict, task: SquareTask, path) -> None:
     axes[0, 0].set_ylabel("y [mm]")
     fig.suptitle("arm-square, top view: tube (green), reference (dashed), tip of every trial")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")  # tight_layout alone left the x labels below the edge
     plt.close(fig)
 
 
@@ -1180,6 +1281,7 @@ def run_arm_square(
     seed: int = 0,
     cache_dir=None,
     model=None,
+    rebuild_model: bool = False,
     model_recipe: dict | None = None,
     seconds: float | None = None,
     task: SquareTask | None = None,
@@ -1200,11 +1302,14 @@ def run_arm_square(
         device: Warp device (see :func:`softsim.device.resolve_device`).
         plant: one of :data:`PLANTS`.
         seed: seeds the trials' parameters, the camera noise and the samplers.
-        cache_dir: where :func:`scenes.arm_model.build_arm_model` keeps the model (default
+        cache_dir: where :func:`scenes.arm_model.build_arm_model` keeps a model it builds (default
             :func:`default_cache_dir`).
-        model: a checkpoint path to use instead of the cached arm model.
+        model: a checkpoint to use (``softsim train`` writes one); ``None``: the model shipped with the
+            package (:mod:`scenes.shipped`), or one built with the recipe if ``rebuild_model``.
+        rebuild_model: build the model from simulated data and training instead of loading the shipped
+            one (6 to 7 minutes on a 2-core CPU the first time, then found in the cache).
         model_recipe: keyword arguments of :func:`scenes.arm_model.build_arm_model` (episodes, seconds,
-            epochs, horizons, hidden, seed); ``None`` is :data:`MODEL_RECIPE`.
+            epochs, horizons, hidden, seed) for ``rebuild_model``; ``None`` is :data:`MODEL_RECIPE`.
         seconds: trial length [s] (default: the whole task, 42.5 s).
         task, trial_config, settings: scene configuration (defaults: the paper's task, docs/scenes.md).
         controllers: a subset of :data:`CONTROLLERS`.
@@ -1218,8 +1323,9 @@ def run_arm_square(
         The content of ``metrics.json``.
 
     Raises:
-        ValueError: on a bad argument (trials < 1, an unknown plant or controller, a negative seed), or a
-            model that does not fit the arm.
+        ValueError: on a bad argument (trials < 1, an unknown plant or controller, a negative seed), an
+            output that cannot be written or a missing model (all checked before any work), or a model
+            that does not fit the arm.
     """
     say = log or (lambda _line: None)
     if isinstance(trials, bool) or not isinstance(trials, int | np.integer) or trials < 1:
@@ -1239,16 +1345,32 @@ def run_arm_square(
         processes = 2 if resolve_device(device) == "cpu" and (os.cpu_count() or 1) >= 2 else 1
     if isinstance(processes, bool) or not isinstance(processes, int | np.integer) or processes < 1:
         raise ValueError(f"processes = {processes!r} must be an integer >= 1")
+    if model is not None and rebuild_model:
+        raise ValueError("give either a model checkpoint or rebuild_model, not both")
+    if model is not None:
+        input_file(model, what="model")
+    cache = Path(cache_dir or default_cache_dir()) / "arm"
+    if rebuild_model:
+        output_dir(cache, what="model cache")
+    out = output_dir(out, what="output directory")
+    if record:
+        output_file(out / "arm-square.rrd", what="recording")
     started = time.perf_counter()
-    if model is None:
-        from scenes.arm_model import build_arm_model
+    if rebuild_model:
+        from scenes.arm_model import ArmModelRecipe, build_arm_model, checkpoint_path
 
-        model = build_arm_model(
-            Path(cache_dir or default_cache_dir()) / "arm",
-            device=device,
-            progress=progress,
-            **(MODEL_RECIPE if model_recipe is None else model_recipe),
-        )
+        recipe = MODEL_RECIPE if model_recipe is None else model_recipe
+        if not checkpoint_path(cache, ArmModelRecipe(**recipe)).exists():
+            say(
+                f"building the arm-square model (simulated data, then training): 6 to 7 minutes on a 2-core CPU; "
+                f"cached in {cache} for later runs"
+            )
+        model = build_arm_model(cache, device=device, progress=progress, **recipe)
+        source = "rebuilt"
+    elif model is None:
+        model, source = shipped.verify("arm-square"), "shipped"
+    else:
+        source = "given"
     model_path = Path(model)
     model_s = time.perf_counter() - started
     result = simulate_lanes(  # loads the model first, refusing a misfit checkpoint
@@ -1265,8 +1387,6 @@ def run_arm_square(
         seconds=seconds,
         device=device,
     )
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     if record:
         from softsim.viz import ArmRecorder
 
@@ -1278,6 +1398,9 @@ def run_arm_square(
         finally:
             recorder.close()
     metrics = summarize(result, task)
+    from softsim.device import resolve_device
+    from softsim.provenance import provenance
+
     report = {
         "scene": "arm-square",
         "plant": plant,
@@ -1287,7 +1410,13 @@ def run_arm_square(
         "task": asdict(task),
         "trial_config": asdict(trial_config),
         "controller_config": asdict(settings),
-        "model": {"checkpoint": str(model_path), "tip_eps_mm": [1e3 * e for e in result["eps"] or []]},
+        "model": {
+            "checkpoint": str(model_path),
+            "source": source,
+            "sha256": shipped.sha256(model_path),
+            "tip_eps_mm": [1e3 * e for e in result["eps"] or []],
+        },
+        "provenance": provenance(resolve_device(device)),
         "paper": PAPER,
         "controllers": metrics,
         "rollout_misses": result["rollout_misses"],
@@ -1295,7 +1424,7 @@ def run_arm_square(
         "wall_s": time.perf_counter() - started,
     }
     (out / "metrics.json").write_text(json.dumps(report, indent=1))
-    plot_tsf(metrics, result, out / "tsf_boxplot.png")
+    plot_tsf(metrics, result, task, out / "tsf_boxplot.png")
     plot_trajectories(result, task, out / "trajectories.png")
     say(f"arm-square: {trials} trial(s) of {report['seconds']:.1f} s, seed {seed}, plant {plant}")
     say(format_table(metrics))

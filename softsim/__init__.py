@@ -8,6 +8,6 @@ modules that need them.
 from softsim.device import resolve_device
 from softsim.spec import Spec
 
-__version__ = "0.1.2"
+__version__ = "0.1.3"
 
 __all__ = ["Spec", "__version__", "resolve_device"]

@@ -1,47 +1,67 @@
-"""The ``softsim`` command line.
+"""The softsim command line: simulators, data generation, training and the paper's scenes.
 
-Each feature module that owns a sub-command exposes ``add_cli(subparsers)``, which registers its parser
-and sets ``func`` on it; this file only wires them together, importing each module lazily so that
-``softsim --help`` stays fast and a missing optional dependency affects only its own sub-command.
+Sub-commands are plug-ins: each installed package that owns one declares an entry point in the
+``softsim.commands`` group (pyproject.toml), naming a function ``add_cli(subparsers)`` that registers its
+parser and sets ``func`` on it. This module names none of them; it loads every entry point of the group
+when the parser is built, so ``softsim --help`` lists what this installation has, and a sub-command whose
+optional dependency is missing is left out without affecting the others.
+
+Errors a user can fix (``ValueError``, ``FileNotFoundError``, ``FileExistsError``, ``NotADirectoryError``,
+``PermissionError``) print one line and exit with code 2. Ctrl-C prints one line saying what was kept and
+exits with code 130; a command says what it keeps by setting ``args.on_interrupt`` to a function returning
+that text (default: "nothing written").
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
+from importlib.metadata import entry_points
 
-# (module, sub-commands it registers). Modules are imported when the parser is built.
-_COMMAND_MODULES = (
-    "softsim.demo",
-    "softsim.datagen",
-    "control.train_cli",
-    "scenes.cli",
-)
+ENTRY_POINT_GROUP = "softsim.commands"
+"""The entry-point group whose members register ``softsim`` sub-commands."""
+
+USER_ERRORS = (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError)
+"""Exceptions a command raises for input the user can correct: one line, exit code 2."""
+
+INTERRUPTED = 130
+"""Exit code after Ctrl-C (128 + SIGINT), as a shell reports it."""
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``softsim`` parser with every sub-command registered in :data:`ENTRY_POINT_GROUP`."""
     parser = argparse.ArgumentParser(prog="softsim", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    for name in _COMMAND_MODULES:
+    for entry in entry_points(group=ENTRY_POINT_GROUP):
         try:
-            module = importlib.import_module(name)
+            add_cli = entry.load()
         except ModuleNotFoundError as err:
-            if err.name is not None and name.startswith(err.name):
+            module = entry.value.split(":")[0]
+            if err.name is not None and module.startswith(err.name):
                 continue  # that feature is not part of this installation
             raise
-        module.add_cli(sub)
+        add_cli(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``softsim`` console script."""
+    """Entry point of the ``softsim`` console script; returns the exit code."""
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"softsim {args.command}: error: {err}", file=sys.stderr)
+    except USER_ERRORS as err:
+        print(f"softsim {args.command}: error: {_one_line(err)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        kept = getattr(args, "on_interrupt", None)
+        print(f"softsim {args.command}: interrupted; {kept() if kept else 'nothing written'}", file=sys.stderr)
+        return INTERRUPTED
+
+
+def _one_line(err: BaseException) -> str:
+    if isinstance(err, OSError) and err.filename is not None and err.strerror:
+        return f"{err.filename}: {err.strerror}"
+    return " ".join(str(err).split())
 
 
 if __name__ == "__main__":

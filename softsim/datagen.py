@@ -27,6 +27,7 @@ from typing import Protocol
 import numpy as np
 
 from softsim.params import check_positive
+from softsim.paths import output_dir
 from softsim.spec import Spec
 
 # Robot name -> module that registers it on import. Kept here so `softsim datagen fish` works without
@@ -69,12 +70,18 @@ class StateMap:
         names: one name per state component.
         lag: observations consumed before the first state (0 for the identity, 1 for a backward
             finite difference).
+        groups: named sets of components in one unit that a safe set is defined on, e.g. the arm's
+            ``{"tip_position": (0, 1, 2)}``; training calibrates a conformal bound on each group's
+            Euclidean error (a norm over metres and radians together is no length), so that a
+            checkpoint carries the bounds its scenes need. Given as a mapping, kept as a tuple of
+            ``(name, components)`` pairs (the map stays hashable).
     """
 
     name: str
     from_obs: Callable[[np.ndarray, float], np.ndarray]
     names: tuple[str, ...]
     lag: int = 0
+    groups: Mapping[str, tuple[int, ...]] | tuple[tuple[str, tuple[int, ...]], ...] = ()
 
     def __post_init__(self):
         if not self.name:
@@ -85,6 +92,22 @@ class StateMap:
             raise ValueError("StateMap.names must name at least one state component")
         if isinstance(self.lag, bool) or not isinstance(self.lag, int) or self.lag < 0:
             raise ValueError(f"StateMap.lag must be an integer >= 0, got {self.lag!r}")
+        groups = []
+        for group, components in dict(self.groups).items():
+            components = tuple(components)
+            if (
+                not group
+                or not components
+                or any(
+                    isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < len(self.names) for c in components
+                )
+            ):
+                raise ValueError(
+                    f"StateMap.groups[{group!r}] = {components!r} must be a non-empty tuple of component indices "
+                    f"in [0, {len(self.names)})"
+                )
+            groups.append((str(group), components))
+        object.__setattr__(self, "groups", tuple(groups))
 
     @classmethod
     def identity(cls, obs_spec: Spec) -> StateMap:
@@ -471,6 +494,10 @@ def generate(
     device = resolve_device(device)
 
     out = Path(out)
+    if not out.exists():
+        output_dir(out.parent, what=f"store {out}: directory")
+    elif not out.is_dir():
+        raise ValueError(f"store {out} is an existing file, not a dataset store directory")
     if out.exists():
         store = DatasetStore.open(out)
         _check_resumable(store, entry, seed, row_count)
@@ -526,25 +553,35 @@ def generate(
         )
         bar.update(sum(i >= done for i in batch))
 
-    if workers == 1 or len(firsts) < 2:
-        for first in firsts:
-            store_batch(*simulate(first))
-    else:
-        # The first batch alone compiles and loads the robot's kernels; then `workers` batches run at a
-        # time and are stored in order, so that the store is the one a single worker writes.
-        store_batch(*simulate(firsts[0]))
-        pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="datagen")
-        pending: deque = deque()
-        try:
+    def first_batch(first: int) -> None:
+        # the first batch alone compiles (or loads from Warp's cache) the robot's kernels: say so, since
+        # the bar shows nothing until a whole batch is stored
+        bar.set_postfix_str(f"first batch of {world_count}: building the kernels", refresh=True)
+        store_batch(*simulate(first))
+        bar.set_postfix_str("", refresh=False)
+
+    with bar:  # the bar ends its line on an error or an interruption too
+        if not firsts:
+            pass
+        elif workers == 1 or len(firsts) < 2:
+            first_batch(firsts[0])
             for first in firsts[1:]:
-                pending.append(pool.submit(simulate, first))
-                if len(pending) >= workers:
+                store_batch(*simulate(first))
+        else:
+            # then `workers` batches run at a time and are stored in order, so that the store is the one a
+            # single worker writes
+            first_batch(firsts[0])
+            pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="datagen")
+            pending: deque = deque()
+            try:
+                for first in firsts[1:]:
+                    pending.append(pool.submit(simulate, first))
+                    if len(pending) >= workers:
+                        store_batch(*pending.popleft().result())
+                while pending:
                     store_batch(*pending.popleft().result())
-            while pending:
-                store_batch(*pending.popleft().result())
-        finally:  # on an error or an interruption, drop the batches not yet started
-            pool.shutdown(wait=True, cancel_futures=True)
-    bar.close()
+            finally:  # on an error or an interruption, drop the batches not yet started
+                pool.shutdown(wait=True, cancel_futures=True)
     wall = time.perf_counter() - start_time
     made = max(episodes - done, 0)
     stats = {
@@ -590,7 +627,8 @@ def add_cli(sub) -> None:
     p = sub.add_parser(
         "datagen",
         help="generate randomised simulated episodes into a dataset store",
-        description=generate.__doc__.splitlines()[0],
+        description="Roll out randomised episodes of ROBOT and append them to the dataset store at --out; an "
+        "existing store of the same run is resumed.",
     )
     p.add_argument("robot", help="robot name (known: " + ", ".join(sorted(set(_ROBOT_MODULES) | set(_REGISTRY))) + ")")
     p.add_argument("--episodes", type=int, required=True, help="total episodes the store should hold")
@@ -610,6 +648,7 @@ def add_cli(sub) -> None:
 
 
 def _run_cli(args) -> int:
+    args.on_interrupt = lambda: _kept(Path(args.out))
     generate(
         args.robot,
         episodes=args.episodes,
@@ -621,3 +660,16 @@ def _run_cli(args) -> int:
         workers=args.workers,
     )
     return 0
+
+
+def _kept(out: Path) -> str:
+    """What an interrupted ``softsim datagen`` leaves: the episodes committed so far (appends are atomic)."""
+    from softsim.datasets import DatasetError, DatasetStore
+
+    if not out.exists():
+        return "nothing written"
+    try:
+        count = len(DatasetStore.open(out, mode="r"))
+    except DatasetError:
+        return f"{out} is not a readable store"
+    return f"{count} episodes kept in {out} (rerun to resume)"

@@ -21,10 +21,23 @@ def run_arm_demo(
 
     Returns the tip trajectory, shape (steps + 1, 3) [m]; prints it and writes a rerun recording to ``out``
     (skipped when ``out`` is None).
+
+    Raises:
+        ValueError: if ``seconds`` or ``control_dt`` is not a finite number > 0, ``pull`` is not finite, or
+            ``print_every`` is not an integer >= 1 (before anything is simulated).
     """
     from softsim.arm.config import RodArmConfig
     from softsim.arm.plant import ArmPlant
+    from softsim.params import check_positive, check_scalar
+    from softsim.paths import output_file
 
+    seconds = check_positive("seconds", seconds, "s")
+    pull = check_scalar("pull", pull, "rad")
+    control_dt = check_positive("control_dt", control_dt, "s")
+    if isinstance(print_every, bool) or not isinstance(print_every, int) or print_every < 1:
+        raise ValueError(f"print_every = {print_every!r} must be an integer >= 1")
+    if out:
+        output_file(out, what="recording")
     config = RodArmConfig()
     plant = ArmPlant(config, device=device, control_dt=control_dt)
     recorder = None
@@ -69,7 +82,12 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def add_cli(sub) -> None:
-    p = sub.add_parser("demo", help="run a robot demo on its embedded defaults")
+    p = sub.add_parser(
+        "demo",
+        help="run a robot demo on its embedded defaults",
+        description="Run a robot demo on its embedded defaults. arm: pull tendon 0 (and pay out tendon 2), print "
+        "the tip trajectory and write a rerun recording.",
+    )
     p.add_argument("robot", choices=["arm"], help="which robot")
     p.add_argument("--seconds", type=float, default=2.0, help="simulated time [s] (default 2)")
     p.add_argument("--pull", type=float, default=1.5, help="capstan angle of the pulled tendon [rad] (default 1.5)")

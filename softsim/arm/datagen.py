@@ -81,7 +81,13 @@ def arm_state(obs_seq: np.ndarray, dt: float) -> np.ndarray:
     return np.concatenate([tip[1:], velocity, obs_seq[1:, 7 : 7 + TENDON_COUNT]], axis=1)
 
 
-STATE_MAP = StateMap(name="arm_tip_velocity_capstan", from_obs=arm_state, names=STATE_NAMES, lag=1)
+STATE_MAP = StateMap(
+    name="arm_tip_velocity_capstan",
+    from_obs=arm_state,
+    names=STATE_NAMES,
+    lag=1,
+    groups={"tip_position": (0, 1, 2)},
+)
 
 
 def command_spec(config: RodArmConfig = CONFIG, limit: float = COMMAND_LIMIT) -> Spec:

@@ -85,4 +85,5 @@ def test_fine_tuning_on_real_episodes_beats_the_sim_only_model(tmp_path):
     for name in ("x_mean", "x_std", "u_mean", "u_std", "dxdt_mean", "dxdt_std"):
         torch.testing.assert_close(getattr(a, name), getattr(b, name), rtol=0, atol=0)
     assert b.extra["training"]["sources"] == [{"path": str(tmp_path / "real"), "weight": 1.0}]
-    assert b.extra["conformal_tip"]["eps"] != a.extra["conformal_tip"]["eps"]
+    tip_a, tip_b = (m.extra["conformal_groups"]["tip_position"] for m in (a, b))
+    assert tip_b["eps"] != tip_a["eps"]

@@ -56,7 +56,7 @@ def test_checkpoint_is_an_arm_dynamics_model_with_its_bounds(built):
     assert model.action_names == arm_datagen.ENTRY.act_spec.names
     bound = ConformalBound.from_model(model)  # the whole-state bound that control.training calibrates
     assert bound.horizon == TINY["horizons"][-1] and bound.components is None
-    tip = ConformalBound.from_dict(model.extra["conformal_tip"])
+    tip = ConformalBound.from_dict(model.extra["conformal_groups"]["tip_position"])
     assert tip.horizon == TINY["horizons"][-1] and tip.components == (0, 1, 2)
     assert tip.alpha == bound.alpha and tip.n == bound.n
     # the tip bound measures fewer components of the same errors, so it cannot exceed the whole-state one

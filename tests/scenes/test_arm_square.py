@@ -260,6 +260,7 @@ def test_tiny_run_writes_metrics_plots_and_recording(cache, tmp_path):
         trials=1,
         out=tmp_path / "out",
         cache_dir=root,
+        rebuild_model=True,
         model_recipe=TINY_RECIPE,
         seconds=1.0,
         settings=TINY_SETTINGS,
