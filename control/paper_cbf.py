@@ -104,12 +104,7 @@ class PaperCBF(AdaptiveCBF):
         phi = hX + accumulated * (grad @ self._theta(X))
         pi = -self._t("eps", self.eps, X) * grad.norm(dim=-1)
         slack = phi + pi - decayed
-        admissible = self._admissible(slack)
-        if self.input_set is not None:
-            if U is None:
-                raise ValueError("this filter has an input_set: pass the inputs U")
-            admissible &= (self.input_set.h(U, step=steps - 1) >= 0).all(-1)
-        return h0, phi, slack, admissible
+        return h0, phi, slack, self._admissible(slack, U, steps)
 
     def decide(self, x0, X, U, optimum_index, *, step=0, evaluated=None):
         """As :meth:`control.safety.AdaptiveCBF.decide` (no ``mismatch`` tensor: runs eagerly)."""

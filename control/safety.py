@@ -339,17 +339,18 @@ class AdaptiveCBF:
         h0, b = self.bound(x0, step=step, mismatch=mismatch) if bound is None else bound
         hX = self.safe_set.h(X, step=steps)
         slack = hX - b  # (H,) first, then one (K, H) op
-        admissible = self._admissible(slack)
+        return h0, hX, slack, self._admissible(slack, U, steps)
+
+    def _admissible(self, slack: torch.Tensor, U, steps) -> torch.Tensor:
+        """``(K,)``: every checked step's slack >= 0 (NaN compares false), and with an ``input_set`` every
+        input inside it (``steps``: the predicted states' period indices)."""
+        checked = slack if self.check_horizon == self.horizon else slack[..., : self.check_horizon]
+        admissible = (checked >= 0).all(-1)
         if self.input_set is not None:
             if U is None:
                 raise ValueError("this filter has an input_set: pass the inputs U")
             admissible &= (self.input_set.h(U, step=steps - 1) >= 0).all(-1)
-        return h0, hX, slack, admissible
-
-    def _admissible(self, slack: torch.Tensor) -> torch.Tensor:
-        """``(K,)``: every checked step's slack >= 0 (NaN compares false)."""
-        checked = slack if self.check_horizon == self.horizon else slack[..., : self.check_horizon]
-        return (checked >= 0).all(-1)
+        return admissible
 
     def admissible(self, x0, X, U=None, *, step: int = 0) -> torch.Tensor:
         """``(K,)`` bool: which candidates meet the robust CBF condition."""

@@ -186,32 +186,32 @@ class PhasedTube(SafeSet):
         self.min_dim = self.square_tube.min_dim
         self.lead_in_steps = task.lead_in_steps
 
-    def h(self, x, *, step=None):
+    def _phase(self, x, step):
+        """The tube in force for every vector (a :class:`Tube`), or ``None`` and the lead-in mask if the
+        vectors span both phases."""
         if step is None:
             raise ValueError("PhasedTube needs step (the control-period index of each state)")
         if isinstance(step, int | np.integer):
-            return (self.lead_tube if step < self.lead_in_steps else self.square_tube).h(x)
+            return (self.lead_tube if step < self.lead_in_steps else self.square_tube), None
         s = torch.as_tensor(step, device=x.device)
         first, last = (int(v) for v in torch.aminmax(s))  # one reduction: the filter calls this 4 times a period
         if first >= self.lead_in_steps:
-            return self.square_tube.h(x)
+            return self.square_tube, None
         if last < self.lead_in_steps:
-            return self.lead_tube.h(x)
-        return torch.where(s < self.lead_in_steps, self.lead_tube.h(x), self.square_tube.h(x))
+            return self.lead_tube, None
+        return None, s < self.lead_in_steps
+
+    def h(self, x, *, step=None):
+        tube, lead = self._phase(x, step)
+        if tube is not None:
+            return tube.h(x)
+        return torch.where(lead, self.lead_tube.h(x), self.square_tube.h(x))
 
     def h_and_grad(self, x, *, step=None):
-        if step is None:
-            raise ValueError("PhasedTube needs step (the control-period index of each state)")
-        if isinstance(step, int | np.integer):
-            return (self.lead_tube if step < self.lead_in_steps else self.square_tube).h_and_grad(x)
-        s = torch.as_tensor(step, device=x.device)
-        first, last = (int(v) for v in torch.aminmax(s))
-        if first >= self.lead_in_steps:
-            return self.square_tube.h_and_grad(x)
-        if last < self.lead_in_steps:
-            return self.lead_tube.h_and_grad(x)
+        tube, lead = self._phase(x, step)
+        if tube is not None:
+            return tube.h_and_grad(x)
         (h_lead, g_lead), (h_square, g_square) = self.lead_tube.h_and_grad(x), self.square_tube.h_and_grad(x)
-        lead = s < self.lead_in_steps
         return torch.where(lead, h_lead, h_square), torch.where(lead[..., None], g_lead, g_square)
 
     def tsf(self, xy, steps) -> np.ndarray:

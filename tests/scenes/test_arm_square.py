@@ -105,6 +105,12 @@ def test_phased_tube_switches_at_the_end_of_the_lead_in_and_matches_control_tube
     assert tube.h(x[:1], step=k - 1) == lead.h(x[:1]) and tube.h(x[:1], step=k) == square.h(x[:1])
     with pytest.raises(ValueError, match="needs step"):
         tube.h(x)
+    # the analytic gradient (PaperCBF reads it) is autograd's, within each phase and across the switch
+    for s in (steps, k - 1, k):
+        hv, g = tube.h_and_grad(x, step=s)
+        ha, ga = tube.autograd_h_and_grad(x, step=s)
+        np.testing.assert_allclose(hv.numpy(), ha.numpy(), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(g.numpy(), ga.numpy(), rtol=0, atol=1e-12)
 
 
 def test_tube_outlines_lie_on_the_tube_boundary():
