@@ -26,6 +26,7 @@ import json
 import math
 import os
 import time
+from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -324,6 +325,10 @@ class ControllerConfig:
     horizon). [choice]"""
     fallback: str = "least_unsafe"
     """What the CBF applies when no candidate is admissible (AdaptiveCBF.fallback). [choice]"""
+    compensate_latency: bool = True
+    """Plan with the camera's latency (TrialConfig.camera_latency, known as a lab measures it): the
+    observer compares each frame with the prediction for its period and carries the correction forward
+    (:class:`TipObserver` ``delay``). [choice]"""
     pid_gains: tuple[float, float, float] = (1.5, 10.0, 0.0)
     """PID kp [rad/m], ki [rad/(m s)], kd [rad s/m] from the tip's (x, y) error to the bending command.
     The first mode's resonance (zeta = 0.05, a peak of 10) and 40 ms of stepper and sampling lag make the
@@ -525,18 +530,32 @@ class TipObserver:
     average arm of its training data, and a trial's arm, its slack above all, settles elsewhere for the
     same commands). docs/scenes.md has the measurements behind the gains.
 
+    With a camera ``delay`` of d periods, the frame seen now shows the tip d periods ago: the innovation
+    compares it with the prediction made for that period, ``r = z_k - p_pred(k - d)``, and corrects the
+    current prediction, which the model made with the inputs already sent since (a delayed measurement
+    update carried forward by the model). :attr:`compensated` is the frame carried forward to now,
+    ``z_k + p_pred(k) - p_pred(k - d)``, what the filter's mismatch estimate compares with its prediction,
+    so that the latency is not taken for a model error.
+
     Args:
         position_gain: alpha in (0, 1].
         velocity_gain: beta in [0, 2).
         offset_gain: integration gain of ``d`` per period, in [0, 1].
         dt: control period [s].
+        delay: the camera's latency in whole control periods, >= 0 (0: the frame is of now).
     """
 
-    def __init__(self, *, position_gain: float, velocity_gain: float, offset_gain: float, dt: float):
+    def __init__(self, *, position_gain: float, velocity_gain: float, offset_gain: float, dt: float, delay: int = 0):
         self.position_gain = float(position_gain)
         self.velocity_gain = float(velocity_gain)
         self.offset_gain = float(offset_gain)
         self.dt = float(dt)
+        if isinstance(delay, bool) or not isinstance(delay, int | np.integer) or delay < 0:
+            raise ValueError(f"delay = {delay!r} must be an integer >= 0 (control periods)")
+        self.delay = int(delay)
+        self._predicted: deque = deque(maxlen=self.delay + 1)  # the predicted tip of the last d + 1 periods
+        self.compensated = np.full(3, math.nan)
+        """The camera's tip carried forward to now by the model [m] (the frame itself when ``delay = 0``)."""
         self.offset = torch.zeros(STATE_DIM, dtype=torch.float64)
         """``d`` [state units], shape (n,): added to every predicted step."""
         self.innovation = np.full(3, math.nan)
@@ -550,10 +569,14 @@ class TipObserver:
         state[6:] = capstan_angle
         if predicted is None:
             state[:3] = z
+            self.compensated = z
             return state
         pred = torch.as_tensor(predicted).detach().to("cpu", torch.float64).numpy()
-        r = z - pred[:3]
+        self._predicted.append(pred[:3])
+        then = self._predicted[0]  # the prediction for the frame's period (the oldest kept, at the start)
+        r = z - then
         self.innovation = r
+        self.compensated = z if self.delay == 0 else z + (pred[:3] - then)
         state[:3] = pred[:3] + self.position_gain * r
         state[3:6] = pred[3:6] + (self.velocity_gain / self.dt) * r
         self.offset[:3] += torch.as_tensor(self.offset_gain * r)
@@ -869,6 +892,7 @@ def simulate(
                     velocity_gain=settings.velocity_gain,
                     offset_gain=settings.offset_gain,
                     dt=dt,
+                    delay=round(trial_config.camera_latency / dt) if settings.compensate_latency else 0,
                 )
                 for _ in range(trials)
             ]
@@ -915,7 +939,7 @@ def simulate(
             t0 = time.perf_counter()
             z = obs[g.name][w]
             x = est(z[:3], z[7 : 7 + TENDON_COUNT], c.predicted_next)
-            c.safety_filter.measured_tip = z[:3]
+            c.safety_filter.measured_tip = est.compensated
             Us.append(c.sampler.draw().actions)
             xs.append(torch.as_tensor(x, dtype=torch.float32, device=tdev))
             draw_s.append(time.perf_counter() - t0)

@@ -229,6 +229,30 @@ def test_observer_blends_prediction_and_camera_with_its_gains():
     np.testing.assert_allclose(obs.offset.numpy()[3:6], 0.1 * r / 0.02, atol=1e-7)
 
 
+@pytest.mark.parametrize("delay", [1, 2, 3])
+def test_observer_compares_a_late_frame_with_the_prediction_for_its_period(delay):
+    """The tip moves at 16 mm/s and the model predicts it exactly; a camera ``delay`` periods late shows
+    where it was. Compensated, the innovation is zero and the carried-forward frame is the tip now; without
+    compensation the lag (16 mm/s x delay x 20 ms) is taken for a model error."""
+    dt, v = 0.02, np.array([0.016, 0.0, 0.0])
+    tip = lambda k: np.array([0.0, 0.0, -0.3]) + v * k * dt  # noqa: E731
+    capstans = np.zeros(4)
+    late = sq.TipObserver(position_gain=0.6, velocity_gain=0.2, offset_gain=0.0, dt=dt, delay=delay)
+    naive = sq.TipObserver(position_gain=0.6, velocity_gain=0.2, offset_gain=0.0, dt=dt)
+    for k in range(10):
+        frame = tip(max(k - delay, 0))
+        predicted = None if k == 0 else np.concatenate([tip(k), v, capstans])
+        late(frame, capstans, predicted)
+        naive(frame, capstans, predicted)
+        if k > delay:
+            np.testing.assert_allclose(late.innovation, 0.0, atol=1e-15)
+            np.testing.assert_allclose(late.compensated, tip(k), atol=1e-15)
+            np.testing.assert_allclose(naive.innovation, -v * delay * dt, atol=1e-15)
+            np.testing.assert_array_equal(naive.compensated, frame)
+    with pytest.raises(ValueError, match="delay"):
+        sq.TipObserver(position_gain=0.6, velocity_gain=0.2, offset_gain=0.0, dt=dt, delay=-1)
+
+
 def test_cbf_adapts_to_the_averaged_camera_innovation():
     """Zero-mean noise averages out of the mismatch estimate; a persistent error goes in."""
     tube = sq.PhasedTube(TASK)
