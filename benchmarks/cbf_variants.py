@@ -35,6 +35,8 @@ _TARGETS = {
 
 
 def _value(text: str):
+    if text in ("true", "false"):
+        return text == "true"
     for cast in (int, float):
         try:
             return cast(text)
@@ -95,14 +97,35 @@ def run_variant(text: str, *, trials: int, seed: int, device: str | None) -> lis
     return lines
 
 
+def markdown_table(rows: list[dict]) -> str:
+    """One row per (variant, controller): the overall metrics as docs/controller.md shows them."""
+    head = (
+        "| variant | controller | TSF min [mm] | tracking RMSE [mm] | violations | trials with a violation "
+        "| interventions | fallbacks | degraded |\n|---|---|---:|---:|---:|---:|---:|---:|---:|"
+    )
+    lines = [head]
+    for r in rows:
+        o = r["overall"]
+        lines.append(
+            f"| `{r['variant']}` | {r['controller']} | {o['tsf_min_mm']:.2f} | {o['tracking_rmse_mm']:.2f} | "
+            f"{o['violations']} | {o['violating_trials']}/{r['trials']} | {o['interventions']} | {o['fallbacks']} | "
+            f"{o.get('degraded', 0)} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("variants", nargs="+", help="comma-separated overrides (module docstring)")
+    parser.add_argument("variants", nargs="*", help="comma-separated overrides (module docstring)")
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default=None)
     parser.add_argument("--out", required=True, help="JSON-lines file to append to")
+    parser.add_argument("--table", action="store_true", help="print the lines of --out as a markdown table")
     args = parser.parse_args(argv)
+    if args.table:
+        print(markdown_table([json.loads(line) for line in Path(args.out).read_text().splitlines()]))
+        return 0
     import torch
 
     torch.set_num_threads(1)

@@ -572,13 +572,22 @@ class TipObserver:
             self.compensated = z
             return state
         pred = torch.as_tensor(predicted).detach().to("cpu", torch.float64).numpy()
-        self._predicted.append(pred[:3])
-        then = self._predicted[0]  # the prediction for the frame's period (the oldest kept, at the start)
+        self._predicted.append(pred[:3].copy())
+        if len(self._predicted) <= self.delay:  # no prediction of the frame's period yet: nothing to correct
+            state[:6] = pred[:6]
+            self.compensated = z
+            self.innovation = np.zeros(3)
+            return state
+        then = self._predicted[0]  # the prediction for the frame's period, as believed now
         r = z - then
         self.innovation = r
         self.compensated = z if self.delay == 0 else z + (pred[:3] - then)
         state[:3] = pred[:3] + self.position_gain * r
         state[3:6] = pred[3:6] + (self.velocity_gain / self.dt) * r
+        if self.delay:  # the kept predictions were made before this correction: shift them by it, so that a
+            # later frame is compared with what is believed now and no correction is applied twice
+            for kept in self._predicted:
+                kept += self.position_gain * r
         self.offset[:3] += torch.as_tensor(self.offset_gain * r)
         self.offset[3:6] = self.offset[:3] / self.dt
         return state

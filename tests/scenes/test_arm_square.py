@@ -253,6 +253,24 @@ def test_observer_compares_a_late_frame_with_the_prediction_for_its_period(delay
         sq.TipObserver(position_gain=0.6, velocity_gain=0.2, offset_gain=0.0, dt=dt, delay=-1)
 
 
+@pytest.mark.parametrize("delay", [1, 2, 3])
+def test_a_late_frame_corrects_once(delay):
+    """The tip rests 10 mm from where the observer starts and the model predicts no motion; a late camera
+    shows the true tip. Each correction is applied once: the position estimate closes the gap monotonically,
+    (1 - alpha)^n as without latency, where applying it again for every period of the delay overshoots."""
+    alpha, p_true = 0.6, np.array([0.01, 0.0, -0.3])
+    obs = sq.TipObserver(position_gain=alpha, velocity_gain=0.0, offset_gain=0.0, dt=0.02, delay=delay)
+    state = np.zeros(10)
+    state[2] = -0.3  # the first estimate: 10 mm off in x
+    gaps = []
+    for _ in range(12):
+        state = obs(p_true, np.zeros(4), state.copy())  # the model predicts the last estimate again
+        gaps.append(p_true[0] - state[0])
+    assert all(0.0 <= b <= a + 1e-15 for a, b in zip(gaps, gaps[1:], strict=False)), gaps
+    assert gaps[:delay] == [0.01] * delay  # until a prediction of the frame's period is kept
+    np.testing.assert_allclose(gaps[-1], 0.01 * (1 - alpha) ** (12 - delay), rtol=1e-9)
+
+
 def test_cbf_adapts_to_the_averaged_camera_innovation():
     """Zero-mean noise averages out of the mismatch estimate; a persistent error goes in."""
     tube = sq.PhasedTube(TASK)
