@@ -1129,7 +1129,8 @@ def summarize(result: dict, task: SquareTask) -> dict:
     Per trial: ``tsf_min_mm`` (smallest TSF of the true tip over the trial), ``tracking_rmse_mm`` (RMS of
     the true tip's (x, y) distance from the time-indexed reference over every period after the start),
     ``violations`` (periods with TSF < 0), ``interventions`` and ``fallbacks`` (periods in which the CBF
-    replaced the optimum, or found no admissible candidate), ``step_ms`` and ``step_ms_p90`` (median and
+    replaced the optimum, or found no admissible candidate), ``degraded`` (periods the CBF's monitor
+    flagged: a sustained fallback or errors beyond the calibrated bound), ``step_ms`` and ``step_ms_p90`` (median and
     90th percentile of the controller's time per period and trial; the shared rollout is split evenly).
     Overall: the minimum TSF, the RMSE pooled over trials, the sums of the counts, the number of trials
     with a violation, and the timing percentiles over all periods.
