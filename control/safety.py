@@ -29,7 +29,7 @@ from control.safe_sets import (
 )
 from softsim.params import check_nonnegative, check_positive, check_scalar
 
-FALLBACKS = ("least_unsafe", "nominal", "recover")
+FALLBACKS = ("least_unsafe", "nominal")
 """What :class:`AdaptiveCBF` applies when no candidate is admissible (its ``fallback`` argument)."""
 
 __all__ = [
@@ -172,10 +172,7 @@ class AdaptiveCBF:
             optimum among those that meet the condition without the robust margin,
             ``h(x_j) >= (1 - gamma)^j h(x_0)`` for ``j <= J`` (the model's own prediction is safe), and the
             least unsafe only if none does. ``"nominal"`` keeps following the task when the margins leave
-            no room, instead of holding the safest-looking candidate period after period. ``"recover"``:
-            the least unsafe while the filter is not :attr:`degraded` (a short fallback keeps the largest
-            margin), the nominal rule once it is (a sustained fallback, or a model outside its
-            calibration). ``"recover"`` decides on the host each period, so it runs eagerly only.
+            no room, instead of holding the safest-looking candidate period after period.
         sustained_fallback: periods in a row without an admissible candidate after which the monitor flags
             the filter as :attr:`degraded`.
         calibration_alpha: the miscoverage level the bound ``eps`` was calibrated at; the monitor flags
@@ -411,10 +408,7 @@ class AdaptiveCBF:
             least_unsafe = torch.argmin(torch.where(min_h >= min_h.amax() - self.fallback_tolerance, dist2, math.inf))
         else:
             least_unsafe = torch.argmax(min_h)
-        if self.fallback == "recover" and torch.cuda.is_available() and torch.cuda.is_current_stream_capturing():
-            raise ValueError('fallback="recover" decides on the host each period: it cannot run in a CUDA graph')
-        if self.fallback == "nominal" or (self.fallback == "recover" and self.degraded):
-            # the model's own prediction meets the condition, without the margin
+        if self.fallback == "nominal":  # the model's own prediction meets the condition, without the margin
             decay = self._t("decay", self._decay, x0)[:J]
             nominal = (checked - decay * h0 >= 0).all(-1)
             nominal_count = nominal.sum()

@@ -320,11 +320,15 @@ class ControllerConfig:
     cbf_form: str = "robust"
     """The filter's condition: ``"robust"`` (control.safety.AdaptiveCBF) or ``"paper"``
     (control.paper_cbf.PaperCBF, the paper's Phi + Pi >= 0). [choice]"""
-    check_horizon: int | None = None
+    check_horizon: int | None = 1
     """Predicted periods the CBF condition is checked on (AdaptiveCBF.check_horizon; None: the whole
-    horizon). [choice]"""
-    fallback: str = "least_unsafe"
-    """What the CBF applies when no candidate is admissible (AdaptiveCBF.fallback). [choice]"""
+    horizon). One: the one-step discrete-time CBF, whose margin (eps_1 + delta_hat, 1.3 mm) leaves room in
+    narrow tubes where the six-step chain's 4.4 mm left none (docs/controller.md, "The filter on
+    arm-square"). [measured]"""
+    fallback: str = "nominal"
+    """What the CBF applies when no candidate is admissible (AdaptiveCBF.fallback): the candidate nearest
+    the optimum among those the model itself predicts safe, so a run of fallbacks keeps to the schedule
+    (the least unsafe one lost it: 47.9 mm RMSE in a 5 mm tube). [measured]"""
     compensate_latency: bool = True
     """Plan with the camera's latency (TrialConfig.camera_latency, known as a lab measures it): the
     observer compares each frame with the prediction for its period and carries the correction forward

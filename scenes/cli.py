@@ -51,13 +51,13 @@ def add_cli(sub) -> None:
         "--check-horizon",
         type=int,
         default=None,
-        help="predicted periods the CBF condition is checked on (default: the whole horizon, 6)",
+        help="predicted periods the CBF condition is checked on (default 1; 6 is the whole horizon)",
     )
     p.add_argument(
         "--fallback",
         choices=("least_unsafe", "nominal"),
         default=None,
-        help="what the CBF applies when no candidate is admissible (default least_unsafe)",
+        help="what the CBF applies when no candidate is admissible (default nominal)",
     )
     p.add_argument("--camera-latency", type=float, default=None, help="camera latency [s] (default 0; the lab's 0.04)")
     p.add_argument("--camera-noise", type=float, default=None, help="camera noise per axis [m] (default 0.001)")

@@ -240,16 +240,3 @@ def test_the_paper_adaptation_law_learns_a_constant_push_toward_the_boundary():
                 np.testing.assert_allclose(ctrl.safety_filter.theta_hat, [delta, 0.0], atol=1e-12)
     assert counts[True][0] > 200 and counts[True][1] == 0
     assert counts[False][1] > 10
-
-
-def test_recover_keeps_the_margin_until_the_fallback_is_sustained():
-    """fallback="recover": the least unsafe candidate while fallbacks are short, the nominal rule once the
-    monitor flags a sustained fallback."""
-    x0 = torch.tensor([1.0, 0.0], dtype=D64)
-    X = torch.zeros(4, 2, 2, dtype=D64)
-    X[:, :, 0] = torch.tensor([[0.95, 0.9], [0.99, 0.98], [2.0, 3.0], [0.6, 0.55]])  # as in the nominal test
-    cbf = AdaptiveCBF(_circle(), gamma=0.5, eps=[3.0, 3.0], fallback="recover", sustained_fallback=3)
-    picks = [cbf.filter(x0, X, None, 3) for _ in range(5)]
-    assert [d.index for d in picks] == [2, 2, 2, 0, 0]  # least unsafe, then (degraded) nearest nominal
-    assert [d.fallback_level for d in picks] == [2, 2, 2, 1, 1]
-    assert [d.degraded for d in picks] == [False, False, True, True, True]
