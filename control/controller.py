@@ -73,6 +73,12 @@ class StepRecord:
     timings: StepTimings
     intervention: Intervention | None
     """The filter's record when it intervened or fell back, else ``None``."""
+    fallback_level: int = 0
+    """Which rule chose the input: 0 an admissible candidate (or no filter), 1 the nominal fallback, 2 the
+    least unsafe candidate (:attr:`control.safety.Intervention.fallback_level`)."""
+    degraded: bool = False
+    """The filter's monitor flagged this period: a sustained fallback or a model outside its calibration
+    (:attr:`control.safety.AdaptiveCBF.degraded`)."""
 
 
 class GenericController:
@@ -395,6 +401,8 @@ class GenericController:
             rate_limited_count=rate_limited_count,
             timings=StepTimings(**stages, total_ms=(t_end - t_start) * 1e3),
             intervention=decision.intervention,
+            fallback_level=decision.fallback_level,
+            degraded=decision.degraded,
         )
         self.step_index += 1
         return action, record

@@ -151,6 +151,19 @@ def test_the_monitor_flags_a_sustained_fallback_and_errors_beyond_the_bound():
     assert decision.degraded and not decision.fallback
 
 
+def test_the_step_record_reports_the_fallback_rule_and_the_monitor():
+    """A controller on a half-plane with a margin nothing meets: every step record says it fell back, by
+    which rule, and from the tenth period in a row on that the filter is degraded."""
+    model, _safe, ctrl = _half_plane_controller(
+        lambda s: AdaptiveCBF(s, gamma=0.5, eps=np.full(5, 5.0), fallback="nominal", sustained_fallback=10),
+        [2.0, 0.0],
+        seed=0,
+    )
+    records = [ctrl.step(np.array([0.0, 0.0]))[1] for _ in range(12)]
+    assert all(r.fallback and r.fallback_level in (1, 2) for r in records)
+    assert [r.degraded for r in records] == [False] * 9 + [True] * 3
+
+
 # ------------------------------------------------------------------------------ closed loop, linear plants
 DT = 0.1
 
