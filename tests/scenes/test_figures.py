@@ -38,6 +38,7 @@ def synthetic_result(task: sq.SquareTask, *, seed: int = 0) -> dict:
             "tsf": tsf,
             "intervened": np.zeros((TRIALS, STEPS), dtype=bool),
             "fallback": np.zeros((TRIALS, STEPS), dtype=bool),
+            "degraded": np.zeros((TRIALS, STEPS), dtype=bool),
             "step_s": rng.uniform(1e-3, 2e-3, (TRIALS, STEPS)),
         }
     parameters = [{"youngs_modulus": 1e7, "damping_constant": 1.0, "tendon_slack": [5e-4] * 4}] * TRIALS
