@@ -415,7 +415,10 @@ class AdaptiveCBF:
             nearest_nominal = torch.argmin(torch.where(nominal, dist2, math.inf))
             least_unsafe = torch.where(nominal_count > 0, nearest_nominal, least_unsafe)
         else:
-            nominal_count = torch.zeros((), dtype=torch.long, device=X.device)
+            key = ("no_nominal", X.device)  # made once: the control step adds no allocation for it
+            if key not in self._cache:
+                self._cache[key] = torch.zeros((), dtype=torch.long, device=X.device)
+            nominal_count = self._cache[key]
         idx = torch.where(optimum_ok, opt, torch.where(any_ok, nearest, least_unsafe))
         # One float64 read-back built from two stacks (the integers, then the values), not one conversion
         # per entry: each is a kernel on a GPU. No admissible candidate means a fallback, so the count

@@ -561,16 +561,14 @@ def generate(
         bar.set_postfix_str("", refresh=False)
 
     with bar:  # the bar ends its line on an error or an interruption too
-        if not firsts:
-            pass
-        elif workers == 1 or len(firsts) < 2:
+        if firsts:
             first_batch(firsts[0])
+        if workers == 1 or len(firsts) < 2:
             for first in firsts[1:]:
                 store_batch(*simulate(first))
         else:
             # then `workers` batches run at a time and are stored in order, so that the store is the one a
             # single worker writes
-            first_batch(firsts[0])
             pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="datagen")
             pending: deque = deque()
             try:
