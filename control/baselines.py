@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from control.innovation import InnovationAverage
 from control.safety import FilterDecision, PendingDecision, SafeSet, select
 from softsim.params import check_positive
 
@@ -94,19 +95,24 @@ class PassThroughFilter:
     """The controller without the CBF: always keeps the cost optimum.
 
     With a ``safe_set`` it still reports ``h`` of the observed state and ``min_j h(x_j)`` of the optimum,
-    so runs with and without the filter give the same metrics.
+    so runs with and without the filter give the same metrics; ``error_components`` and ``error_smoothing``
+    as :class:`control.safety.AdaptiveCBF`'s, so that it reports the same one-step error.
     """
 
-    def __init__(self, safe_set: SafeSet | None = None):
+    def __init__(self, safe_set: SafeSet | None = None, *, error_components=None, error_smoothing: float = 1.0):
         self.safe_set = safe_set
+        self.innovation = InnovationAverage(error_components, error_smoothing)
+        """What the reported one-step error is measured on, as :class:`control.safety.AdaptiveCBF`'s."""
         self.last_error = math.nan
 
     def reset(self) -> None:
-        """Nothing to forget."""
+        """Forget the innovation average."""
+        self.innovation.reset()
         self.last_error = math.nan
 
     def update(self, observed_state, predicted_state) -> float:
-        """Return (and keep) the one-step prediction error; nothing adapts."""
+        """Return (and keep) the one-step prediction error (on :attr:`innovation`'s terms); nothing adapts."""
+        observed_state, predicted_state = self.innovation(observed_state, predicted_state)
         xo = torch.as_tensor(observed_state, dtype=torch.float64).reshape(-1)
         xp = torch.as_tensor(predicted_state, dtype=torch.float64).reshape(-1)
         self.last_error = float((xo - xp).norm())

@@ -112,13 +112,14 @@ class PaperCBF(AdaptiveCBF):
         self._next_step = int(step) + 1
         return pending
 
-    def update(self, observed_state, predicted_state) -> float:
+    def _adapt(self, observed_state, predicted_state) -> float:
         """``delta_hat`` as :meth:`AdaptiveCBF.update`, then one step of the adaptation law.
 
-        ``theta_hat <- P(theta_hat - Gamma grad h(x_obs))``, ``grad h`` at the observed state and the period
-        after the last decision, ``P`` the projection onto ``||theta|| <= delta_hat``.
+        ``theta_hat <- P(theta_hat - Gamma grad h(x_obs))``, ``grad h`` at the observed state (as
+        :attr:`innovation` gives it) and the period after the last decision, ``P`` the projection onto
+        ``||theta|| <= delta_hat``.
         """
-        err = super().update(observed_state, predicted_state)
+        err = super()._adapt(observed_state, predicted_state)
         x = torch.as_tensor(np.asarray(observed_state, dtype=np.float64).reshape(-1))
         _h, grad = self.safe_set.h_and_grad(x, step=self._next_step)
         theta = np.zeros(x.shape[0]) if self.theta_hat is None else self.theta_hat

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from control.innovation import InnovationAverage
 from control.safe_sets import (
     InputBox,
     Intersection,
@@ -179,6 +180,11 @@ class AdaptiveCBF:
             :attr:`degraded` while the share of observed one-step errors above ``eps_1`` (an exponential
             average over about 50 periods) exceeds three times this level: the model is outside the
             domain it was calibrated on.
+        error_components: the state components the one-step error is measured on (those the safe set
+            reads, so that ``eps`` and ``delta_hat`` bound the same error); ``None``: the whole state.
+        error_smoothing: weight per period of the exponential average of the innovation the mismatch
+            estimate adapts to, in (0, 1] (1: the raw one-step error); :class:`control.innovation.InnovationAverage`,
+            whose ``measurement`` (:attr:`innovation`) the caller may set to the sensor's reading each period.
 
     Raises:
         ValueError: on bad arguments, naming the argument and its range.
@@ -202,6 +208,8 @@ class AdaptiveCBF:
         fallback: str = "least_unsafe",
         sustained_fallback: int = 10,
         calibration_alpha: float = 0.05,
+        error_components=None,
+        error_smoothing: float = 1.0,
     ):
         if not isinstance(safe_set, SafeSet) or safe_set.domain != "state":
             raise ValueError("safe_set must be a state-domain SafeSet")
@@ -245,11 +253,14 @@ class AdaptiveCBF:
             if w.ndim != 1 or not np.isfinite(w).all() or (w < 0).any():
                 raise ValueError("distance_weight must be a finite (n,) array with entries >= 0")
             self.distance_weight = w
+        self.innovation = InnovationAverage(error_components, error_smoothing)
+        """What the one-step error is measured on (:class:`control.innovation.InnovationAverage`)."""
         self._cache: dict = {}
         self.reset()
 
     def reset(self) -> None:
-        """Forget the mismatch estimate and the intervention log."""
+        """Forget the mismatch estimate, the innovation average and the intervention log."""
+        self.innovation.reset()
         self.mismatch = self.initial_mismatch
         """``delta_hat``, the online one-step mismatch estimate beyond ``eps_1`` [state units]."""
         self.last_error = math.nan
@@ -476,6 +487,7 @@ class AdaptiveCBF:
     def update(self, observed_state, predicted_state) -> float:
         """Update ``delta_hat`` from one observed one-step prediction error.
 
+        The states first pass :attr:`innovation` (the error components, averaged). Then
         ``e = max(0, ||x_obs - x_pred|| - eps_1)``; ``delta_hat <- e`` if ``e > delta_hat`` else
         ``delta_hat - adapt_rate (delta_hat - e)`` (a running max with forgetting). Nothing moves when
         ``adaptive`` is false.
@@ -490,6 +502,10 @@ class AdaptiveCBF:
         Raises:
             ValueError: on mismatched shapes or non-finite values.
         """
+        return self._adapt(*self.innovation(observed_state, predicted_state))
+
+    def _adapt(self, observed_state, predicted_state) -> float:
+        """:meth:`update` on the states :attr:`innovation` gave."""
         xo, xp = _host_vector(observed_state), _host_vector(predicted_state)  # numpy: a few us, not tens
         if xo.shape != xp.shape:
             raise ValueError(f"observed {tuple(xo.shape)} and predicted {tuple(xp.shape)} states differ in shape")

@@ -11,12 +11,18 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 from importlib.resources import files
 from pathlib import Path
 
 MODELS = "models"
 """The package directory (below ``scenes``) that holds the shipped checkpoints."""
+
+
+def default_cache_dir() -> Path:
+    """Where scenes keep the models they build: ``$SOFTSIM_CACHE`` if set, else ``~/.cache/softsim``."""
+    return Path(os.environ.get("SOFTSIM_CACHE") or Path.home() / ".cache" / "softsim")
 
 
 def _directory() -> Path:

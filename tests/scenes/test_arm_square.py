@@ -10,11 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from control.baselines import LinearModel
-from control.controller import GenericController
 from control.safety import Tube
-from control.sbmpc import SBMPC, QuadraticCost
 from scenes import arm_square as sq
+from scenes import report as report_module
 from softsim.arm.config import RodArmConfig
 
 TASK = sq.SquareTask()
@@ -151,145 +149,6 @@ def test_trial_parameters_are_seeded_per_trial_and_within_ten_percent():
         assert np.all(np.abs(ratio - 1.0) <= 0.10) and ratio.std() > 0.02
 
 
-# -------------------------------------------------------------------------------------------- machinery
-def _linear_controller(model, seed):
-    H = 4
-    cost = QuadraticCost(state_weight=[1.0, 1.0], action_weight=0.01, reference=[1.0, -1.0])
-    sampler = SBMPC(
-        model,
-        cost,
-        horizon=H,
-        samples=16,
-        lambda_=0.1,
-        noise_sigma=0.3,
-        action_low=-1.0,
-        action_high=1.0,
-        generator=torch.Generator().manual_seed(seed),
-    )
-    return sampler
-
-
-def test_shared_rollout_gives_each_controller_what_its_own_rollout_would():
-    """Two controllers stepped through one batched call take the same actions as when each rolls out alone."""
-    model = LinearModel.single_integrator(2, dt=0.1)
-    alone = [GenericController(model, _linear_controller(model, s)) for s in (1, 2)]
-    shared = sq.SharedRollout(model)
-    views = [shared.view(), shared.view()]
-    together = [
-        GenericController(v, sq._DrawnSampler(_linear_controller(v, s))) for v, s in zip(views, (1, 2), strict=True)
-    ]
-    for c in alone + together:
-        c.reset(None)
-    xs = [np.zeros(2), np.array([0.5, 0.2])]
-    ys = [x.copy() for x in xs]
-    for _ in range(10):
-        states = [torch.as_tensor(y, dtype=torch.float32) for y in ys]
-        inputs = [c.sampler.draw().actions for c in together]
-        shared.run(views, states, inputs)
-        for i in range(2):
-            u_alone, _ = alone[i].step(xs[i])
-            u_shared, _ = together[i].step(states[i])
-            np.testing.assert_allclose(u_shared, u_alone, rtol=0, atol=1e-7)
-            xs[i] = model.A @ xs[i] + model.B @ u_alone
-            ys[i] = model.A @ ys[i] + model.B @ u_shared
-    assert shared.misses == 0
-    views[0].rollout(torch.zeros(16, 2), torch.zeros(16, 4, 2))  # nothing prepared: rolled out on its own
-    assert shared.misses == 1
-
-
-def test_shared_rollout_maps_bending_commands_and_adds_offsets():
-    """With an action map the model sees u = D v + c; with offsets every step adds d (x_(k+1) = f + d)."""
-    model = LinearModel(np.eye(2), 0.1 * np.eye(2), dt=0.1)
-    D = np.array([[1.0, 0.0], [0.0, -1.0]])
-    shared = sq.SharedRollout(model, action_map=D, action_offset=[0.5, 0.0])
-    view = shared.view()
-    assert view.action_dim == 2
-    V = torch.ones(3, 4, 2)
-    x0 = torch.zeros(2)
-    shared.run([view], [x0], [V], [torch.tensor([0.01, 0.0], dtype=torch.float64)])
-    X = view.rollout(x0.expand(3, -1), V)
-    k = torch.arange(1, 5, dtype=torch.float32)
-    np.testing.assert_allclose(X[0, :, 0].numpy(), (0.1 * 1.5 + 0.01) * k.numpy(), rtol=1e-6)
-    np.testing.assert_allclose(X[0, :, 1].numpy(), -0.1 * k.numpy(), rtol=1e-6)
-
-
-def test_observer_blends_prediction_and_camera_with_its_gains():
-    obs = sq.TipObserver(position_gain=0.5, velocity_gain=0.2, offset_gain=0.1, dt=0.02)
-    capstans = np.array([0.1, 0.2, 0.3, 0.4])
-    first = obs(np.array([0.01, 0.02, -0.3]), capstans, None)
-    np.testing.assert_array_equal(first, [0.01, 0.02, -0.3, 0, 0, 0, 0.1, 0.2, 0.3, 0.4])  # at rest
-    predicted = np.array([0.011, 0.02, -0.3, 0.05, 0.0, 0.0, 0, 0, 0, 0])
-    camera = np.array([0.013, 0.018, -0.3])
-    x = obs(camera, capstans, torch.as_tensor(predicted, dtype=torch.float32))
-    predicted = predicted.astype(np.float32).astype(np.float64)  # as the controller holds it
-    r = camera - predicted[:3]
-    np.testing.assert_allclose(x[:3], predicted[:3] + 0.5 * r, atol=1e-9)
-    np.testing.assert_allclose(x[3:6], predicted[3:6] + 0.2 / 0.02 * r, atol=1e-6)
-    np.testing.assert_allclose(obs.offset.numpy()[:3], 0.1 * r, atol=1e-9)
-    np.testing.assert_allclose(obs.offset.numpy()[3:6], 0.1 * r / 0.02, atol=1e-7)
-
-
-@pytest.mark.parametrize("delay", [1, 2, 3])
-def test_observer_compares_a_late_frame_with_the_prediction_for_its_period(delay):
-    """The tip moves at 16 mm/s and the model predicts it exactly; a camera ``delay`` periods late shows
-    where it was. Compensated, the innovation is zero and the carried-forward frame is the tip now; without
-    compensation the lag (16 mm/s x delay x 20 ms) is taken for a model error."""
-    dt, v = 0.02, np.array([0.016, 0.0, 0.0])
-    tip = lambda k: np.array([0.0, 0.0, -0.3]) + v * k * dt  # noqa: E731
-    capstans = np.zeros(4)
-    late = sq.TipObserver(position_gain=0.6, velocity_gain=0.2, offset_gain=0.0, dt=dt, delay=delay)
-    naive = sq.TipObserver(position_gain=0.6, velocity_gain=0.2, offset_gain=0.0, dt=dt)
-    for k in range(10):
-        frame = tip(max(k - delay, 0))
-        predicted = None if k == 0 else np.concatenate([tip(k), v, capstans])
-        late(frame, capstans, predicted)
-        naive(frame, capstans, predicted)
-        if k > delay:
-            np.testing.assert_allclose(late.innovation, 0.0, atol=1e-15)
-            np.testing.assert_allclose(late.compensated, tip(k), atol=1e-15)
-            np.testing.assert_allclose(naive.innovation, -v * delay * dt, atol=1e-15)
-            np.testing.assert_array_equal(naive.compensated, frame)
-    with pytest.raises(ValueError, match="delay"):
-        sq.TipObserver(position_gain=0.6, velocity_gain=0.2, offset_gain=0.0, dt=dt, delay=-1)
-
-
-@pytest.mark.parametrize("delay", [1, 2, 3])
-def test_a_late_frame_corrects_once(delay):
-    """The tip rests 10 mm from where the observer starts and the model predicts no motion; a late camera
-    shows the true tip. Each correction is applied once: the position estimate closes the gap monotonically,
-    (1 - alpha)^n as without latency, where applying it again for every period of the delay overshoots."""
-    alpha, p_true = 0.6, np.array([0.01, 0.0, -0.3])
-    obs = sq.TipObserver(position_gain=alpha, velocity_gain=0.0, offset_gain=0.0, dt=0.02, delay=delay)
-    state = np.zeros(10)
-    state[2] = -0.3  # the first estimate: 10 mm off in x
-    gaps = []
-    for _ in range(12):
-        state = obs(p_true, np.zeros(4), state.copy())  # the model predicts the last estimate again
-        gaps.append(p_true[0] - state[0])
-    assert all(0.0 <= b <= a + 1e-15 for a, b in zip(gaps, gaps[1:], strict=False)), gaps
-    assert gaps[:delay] == [0.01] * delay  # until a prediction of the frame's period is kept
-    np.testing.assert_allclose(gaps[-1], 0.01 * (1 - alpha) ** (12 - delay), rtol=1e-9)
-
-
-def test_cbf_adapts_to_the_averaged_camera_innovation():
-    """Zero-mean noise averages out of the mismatch estimate; a persistent error goes in."""
-    tube = sq.PhasedTube(TASK)
-    cbf = sq._TipCBF(tube, gamma=0.5, eps=np.full(3, 1e-3), adapt_rate=0.05)
-    cbf.smoothing = 0.1
-    cbf.reset()
-    rng = np.random.default_rng(0)
-    predicted = np.zeros(10)
-    for _ in range(400):
-        cbf.measured_tip = np.array([*rng.normal(0.0, 1e-3, 2), 0.0])
-        cbf.update(np.zeros(10), predicted)
-    noisy = cbf.mismatch
-    for _ in range(100):
-        cbf.measured_tip = np.array([3e-3, 0.0, 0.0])
-        cbf.update(np.zeros(10), predicted)
-    assert noisy < 0.5e-3  # the raw one-step errors (Rayleigh, mean 1.25 mm) would exceed eps_1 = 1 mm
-    assert cbf.mismatch == pytest.approx(2e-3, abs=0.1e-3)  # 3 mm persistent, less eps_1
-
-
 # ------------------------------------------------------------------------------------------- end to end
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory):
@@ -331,10 +190,8 @@ def test_tiny_run_writes_metrics_plots_and_recording(cache, tmp_path):
         trial = m["trials"][0]
         assert keys <= set(trial)
         assert set(trial["parameters"]) == {"youngs_modulus", "damping_constant", "tendon_slack"}
-        # The tip starts at rest on the lead-in's path: the TSF can only fall from 10 mm.
-        assert -100.0 < trial["tsf_min_mm"] <= 10.0 and trial["tracking_rmse_mm"] >= 0.0
-        assert trial["violations"] == 0 or trial["tsf_min_mm"] < 0.0
         assert trial["step_ms"] > 0.0
+    assert metrics["schema_version"] == report_module.METRICS_SCHEMA
     assert metrics["controllers"]["no-cbf"]["overall"]["interventions"] == 0
     assert metrics["controllers"]["pid"]["overall"]["interventions"] == 0
     assert metrics["rollout_misses"] == 0

@@ -1,0 +1,230 @@
+"""The trial runner every scene shares: seeded per-trial draws, one batched plant per controller, the
+staggered period loop, and the controllers spread over processes.
+
+A scene compares controllers over the same trials. Each controller is a :class:`Group`: one batched plant
+with a world per trial (the same draws for every controller) and whatever the controller does per period
+for all trials at once. :func:`run_periods` steps the groups staggered: while one group's plant steps on a
+second thread (a Warp launch releases the GIL), the next group's controllers plan; by the time a group
+comes round again its step is done. :func:`run_lanes` spreads the groups over processes (on the 2-core CPU,
+the two sampling controllers on separate cores); the groups share nothing but their seeds, so the records
+are the same for any count.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from concurrent.futures import Future, ThreadPoolExecutor
+
+import numpy as np
+
+__all__ = [
+    "Group",
+    "check_count",
+    "check_seed",
+    "default_processes",
+    "run_lanes",
+    "run_periods",
+    "stream_seed",
+    "trial_rng",
+]
+
+
+def check_count(name: str, value) -> int:
+    """``value`` as an int if it is an integer >= 1, else a ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(f"{name} = {value!r} must be an integer >= 1")
+    return int(value)
+
+
+def check_seed(seed) -> int:
+    """``seed`` as an int if it is an integer >= 0, else a ValueError."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed = {seed!r} must be an integer >= 0")
+    return int(seed)
+
+
+def default_processes(device: str | None) -> int:
+    """Processes a scene spreads its controllers over by default: 2 on a CPU device with at least 2 cores
+    (the two sampling controllers on separate cores), else 1."""
+    import os
+
+    from softsim.device import resolve_device
+
+    return 2 if resolve_device(device) == "cpu" and (os.cpu_count() or 1) >= 2 else 1
+
+
+def trial_rng(seed: int, trial: int) -> np.random.Generator:
+    """The generator of one trial's plant draws: ``SeedSequence([seed, trial])`` alone, so that a trial's
+    robot does not depend on how many trials run or which controllers."""
+    return np.random.default_rng(np.random.SeedSequence([seed, trial]))
+
+
+def stream_seed(seed: int, *key: int) -> int:
+    """A 32-bit seed of the stream ``key`` of run ``seed`` (e.g. ``(1,)`` the sensor noise, ``(2, i)`` trial
+    ``i``'s sampler): ``SeedSequence(seed, spawn_key=key)``."""
+    return int(np.random.SeedSequence(seed, spawn_key=key).generate_state(1)[0])
+
+
+class Group:
+    """One controller over all trials: its batched plant and what it does each period.
+
+    A scene subclasses it: :meth:`plan` returns the plant's inputs (W, m) for period ``k`` from the
+    observation (W, o) the plant gave; :meth:`observe` keeps the records of the state after a step (and of
+    the initial state, ``k = 0``, from :meth:`start`).
+
+    Attributes:
+        name: the controller's name.
+        plant: a batched plant with ``reset() -> obs`` and ``step(U) -> obs``.
+    """
+
+    def __init__(self, name: str, plant):
+        self.name = name
+        self.plant = plant
+
+    def start(self):
+        """Reset the plant, keep the initial records; return the first observation."""
+        obs = self.plant.reset()
+        self.observe(0, obs)
+        return obs
+
+    def plan(self, k: int, obs):
+        """The plant's inputs (W, m) for period ``k``."""
+        raise NotImplementedError
+
+    def observe(self, k: int, obs) -> None:
+        """Keep the records of the state at the start of period ``k`` (after ``k`` steps)."""
+        raise NotImplementedError
+
+
+class _Inline:
+    """An executor that runs each call at once (for CUDA plants, which are asynchronous already)."""
+
+    def submit(self, fn, *args):
+        future = Future()
+        future.set_result(fn(*args))
+        return future
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def _plant_executor(device: str, name: str):
+    """Where plants step: a second thread on CPU (a Warp launch releases the GIL), inline elsewhere."""
+    if device == "cpu":
+        return ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"{name}-plant")
+    return _Inline()
+
+
+def run_periods(groups: list[Group], steps: int, *, device: str, name: str, progress: bool, before=None) -> None:
+    """Run ``steps`` control periods of every group, staggered (module docstring).
+
+    Args:
+        groups: the controllers; each plans, then its plant steps while the next group plans.
+        steps: control periods.
+        device: the plants' Warp device (``"cpu"``: plants step on a second thread).
+        name: the progress bar's label.
+        progress: show a bar of periods.
+        before: optional ``before(k)`` called at the start of each period (e.g. to move the cost's reference).
+    """
+    from tqdm import tqdm
+
+    obs = {g.name: g.start() for g in groups}
+    stepping: dict = {}
+    bar = tqdm(total=steps, unit="period", disable=not progress, desc=name)
+    with bar, _plant_executor(device, name) as pool:  # the bar ends its line on an interruption too
+        for k in range(steps):
+            if before is not None:
+                before(k)
+            for g in groups:
+                if g.name in stepping:
+                    obs[g.name] = stepping.pop(g.name).result()
+                    g.observe(k, obs[g.name])
+                commands = g.plan(k, obs[g.name])
+                stepping[g.name] = pool.submit(g.plant.step, commands)
+            bar.update(1)
+        for g in groups:
+            obs[g.name] = stepping.pop(g.name).result()
+            g.observe(steps, obs[g.name])
+
+
+@contextlib.contextmanager
+def _interrupts_ignored():
+    """SIGINT ignored while worker processes are spawned, so that they inherit that.
+
+    Ctrl-C reaches the whole process group; a Python started with SIGINT ignored never raises
+    KeyboardInterrupt, so the workers print nothing and the parent stops them. Outside the main thread
+    (where signal handlers cannot be set) this does nothing.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _lane(fn, threads: int, kwargs: dict) -> dict:
+    """``fn(**kwargs)`` in a worker process, with ``threads`` torch threads and no bar."""
+    import threading
+
+    import torch
+    from tqdm import tqdm
+
+    # tqdm's default lock is a multiprocessing semaphore, even for a disabled bar; a worker stopped on
+    # Ctrl-C would leave it behind (and the resource tracker warn). A worker draws no bar: a thread lock.
+    tqdm.set_lock(threading.RLock())
+    torch.set_num_threads(threads)
+    return fn(**kwargs)
+
+
+def run_lanes(fn, *, controllers, processes: int, lead: dict | None = None, combine: dict | None = None, **kwargs):
+    """``fn(controllers=..., **kwargs)`` with the controllers split over ``processes`` processes; the same
+    result as one call.
+
+    The first lane runs in this process (with the ``lead`` keyword arguments, e.g. the progress bar and the
+    frames to record; it keeps this process's torch thread setting), the others in spawned worker
+    processes with one torch thread each. ``fn`` must be a module-level function (the workers import it)
+    returning a dict with ``"groups"`` (one entry per controller); the other entries are the first lane's,
+    except those in ``combine`` (``{key: function of the list of every lane's values}``).
+
+    Ctrl-C (or an error) in this process terminates the workers and re-raises.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    controllers = tuple(controllers)
+    lead = lead or {}
+    lanes = [list(controllers[i::processes]) for i in range(min(check_count("processes", processes), len(controllers)))]
+    if len(lanes) == 1:
+        return fn(controllers=controllers, **lead, **kwargs)
+    context = multiprocessing.get_context("spawn")
+    before = set(multiprocessing.active_children())
+    pool = ProcessPoolExecutor(max_workers=len(lanes) - 1, mp_context=context)
+    workers: set = set()
+    try:
+        with _interrupts_ignored():  # workers start with Ctrl-C ignored: the parent alone handles it
+            futures = [pool.submit(_lane, fn, 1, {**kwargs, "controllers": lane}) for lane in lanes[1:]]
+            workers = set(multiprocessing.active_children()) - before
+        first = fn(controllers=lanes[0], **lead, **kwargs)
+        others = [f.result() for f in futures]
+    except BaseException:  # Ctrl-C or an error here: the other lanes' work is lost, stop it now
+        for process in workers:
+            process.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)  # joins the pool's threads, closes its queues
+        raise
+    pool.shutdown()
+    results = [first, *others]
+    combine = combine or {}
+    merged = {k: v for k, v in first.items() if k != "groups" and k not in combine}
+    for key, how in combine.items():
+        merged[key] = how([r[key] for r in results])
+    merged["groups"] = {c: next(r["groups"][c] for r in results if c in r["groups"]) for c in controllers}
+    return merged
