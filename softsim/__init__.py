@@ -1,8 +1,8 @@
 """softsim: batched soft-robot simulators in NVIDIA Warp.
 
 ``import softsim`` stays light: it imports numpy only. Warp is initialised on first use through
-:func:`softsim.device.resolve_device`; torch, taichi, pyserial and rerun are imported only by the
-modules that need them.
+:func:`softsim.device.resolve_device`; torch and rerun are imported only by the modules that need
+them.
 """
 
 from softsim.device import resolve_device

@@ -1,1 +1,0 @@
-"""Hardware bridges: lifecycle, framing, emulators."""
