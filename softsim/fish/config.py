@@ -168,6 +168,11 @@ class FishConfig:
     head_volume: float = 7.5e-4
     """Displaced volume of the head V_head [m^3]; a neutrally buoyant 0.75 kg head [calc]."""
 
+    # --- tether -------------------------------------------------------------------------------------
+    tether: bool = False
+    """Hold the head in a rigid mount: the head centre and the heading stay fixed and the mount's force and
+    moment are recorded in ``State.tether_force`` (the tethered-thrust check of models.md 2.4.4)."""
+
     # --- tank and contact ---------------------------------------------------------------------------
     tank_bounds: tuple[float, float, float, float] | None = (-2.0, 2.0, -1.0, 1.0)
     """Tank walls (x_min, x_max, y_min, y_max) [m] in the swim plane, or ``None`` for open water [guess]."""
@@ -217,7 +222,7 @@ class FishConfig:
         check_scalar("FishConfig.swim_depth", self.swim_depth, "m")
         for name in ("imu_yaw_noise_std", "imu_gyro_noise_std", "imu_accel_noise_std"):
             check_nonnegative(f"FishConfig.{name}", getattr(self, name), "SI")
-        for name in ("fluid", "imu_noise"):
+        for name in ("fluid", "imu_noise", "tether"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"FishConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if self.tank_bounds is not None:

@@ -24,6 +24,12 @@ linear), so the prescribed motion is smooth inside every step and never impulsiv
 the mass matrix (2.5: a lagged added-mass force is unstable since m_a > m_link) and the 5 x 5 system is
 solved in-thread by a Cholesky factorisation at every stage.
 
+Tether (``FishConfig.tether``, models.md 2.4.4). A rigid mount holds the head centre and the heading fixed:
+three constraints C qdd + b = 0 on the head's acceleration and angular acceleration, solved with Lagrange
+multipliers through the 3 x 3 Schur complement C M^-1 C^T at every stage. The multipliers are the mount's
+force and moment on the head; the kernel returns their mean over the launch, weighted as RK4 weights the
+accelerations, so that it is the mount's impulse divided by the time. Off (the default), none of this runs.
+
 Measured on Warp's CPU backend (one thread, 64 worlds): about 2.5 us per world-step with its four stages.
 A semi-implicit Euler step, tried first, costs a quarter of that, but its velocity-form update lost about a
 quarter of the energy per second of the free chain in air of the energy test at dt = 1 ms (first order);
@@ -85,6 +91,7 @@ class SharedParams:
     head_frontal_area: float
     fluid_on: int
     walls_on: int
+    tether_on: int
 
 
 @wp.func
@@ -260,7 +267,11 @@ def generalized_acceleration(
     servo_rate: float,
     servo_accel: float,
 ):
-    """Assemble and solve (M_b + M_a) qdd = rhs (2.2). Returns ``(qdd, head_acceleration)``."""
+    """Assemble and solve (M_b + M_a) qdd = rhs (2.2).
+
+    Returns ``(qdd, head_acceleration, tether_force)``; the last is the mount's force and moment
+    (F_x [N], F_y [N], M_z [N m]) at the head centre when ``g.tether_on``, else zero.
+    """
     link_length = g.link_length
     link_depth = g.link_depth
     link_perimeter = g.link_perimeter
@@ -414,8 +425,33 @@ def generalized_acceleration(
 
     # Acceleration of the head centre (the IMU): J qdd + servo and centripetal terms.
     jx, jy, g_servo = point_jacobian(wp.vec2(), 0, front, column_mean)
+    tether_force = wp.vec3()
+    if g.tether_on != 0:
+        # Rigid mount at the head centre (tethered fish, models.md 2.4.4): the constraints C qdd + b = 0 hold
+        # the head's acceleration and angular acceleration at zero, C = (J_x; J_y; r_0), b = (head_bias; 0).
+        # With the mount's force and moment lambda, M qdd = rhs + C^T lambda, so
+        # lambda = -(C M^-1 C^T)^-1 (C qdd_free + b) and qdd = qdd_free + M^-1 C^T lambda.
+        head_bias = servo_accel * g_servo - cp_mean
+        r0 = rotation_row(0)
+        mx = cholesky_solve(mass, jx)
+        my = cholesky_solve(mass, jy)
+        mr = cholesky_solve(mass, r0)
+        schur = wp.mat33(
+            wp.dot(jx, mx),
+            wp.dot(jx, my),
+            wp.dot(jx, mr),
+            wp.dot(jy, mx),
+            wp.dot(jy, my),
+            wp.dot(jy, mr),
+            wp.dot(r0, mx),
+            wp.dot(r0, my),
+            wp.dot(r0, mr),
+        )
+        residual = wp.vec3(wp.dot(jx, qdd) + head_bias[0], wp.dot(jy, qdd) + head_bias[1], qdd[2])
+        tether_force = -(wp.inverse(schur) * residual)
+        qdd = qdd + tether_force[0] * mx + tether_force[1] * my + tether_force[2] * mr
     head_acceleration = wp.vec2(wp.dot(jx, qdd), wp.dot(jy, qdd)) + servo_accel * g_servo - cp_mean
-    return qdd, head_acceleration
+    return qdd, head_acceleration, tether_force
 
 
 @wp.kernel
@@ -446,6 +482,7 @@ def integrate_fish(
     head_frontal_area: float,
     fluid_on: int,
     walls_on: int,
+    tether_on: int,
     # State and control in:
     joint_q_in: wp.array(dtype=vec5),
     joint_qd_in: wp.array(dtype=vec5),
@@ -464,6 +501,7 @@ def integrate_fish(
     servo_rate_out: wp.array(dtype=float),
     oscillator_phase_out: wp.array(dtype=float),
     head_acceleration_out: wp.array(dtype=wp.vec2),
+    tether_force_out: wp.array(dtype=wp.vec3),
 ):
     """Advance each world by ``substep_count`` RK4 steps of size ``dt`` (one thread per world)."""
     w = wp.tid()
@@ -496,6 +534,7 @@ def integrate_fish(
     g.head_frontal_area = head_frontal_area
     g.fluid_on = fluid_on
     g.walls_on = walls_on
+    g.tether_on = tether_on
     tau = servo_time_constant[w % servo_time_constant.shape[0]]
     rate_max = servo_rate_limit[w % servo_rate_limit.shape[0]]
 
@@ -509,6 +548,7 @@ def integrate_fish(
     servo_rate = servo_rate_in[w]
     phase = oscillator_phase_in[w]
     head_acceleration = wp.vec2()
+    tether_impulse = wp.vec3()
     half_dt = 0.5 * dt
 
     for _step in range(substep_count):
@@ -527,18 +567,20 @@ def integrate_fish(
         servo_end = servo_angle + half_dt * (servo_rate + new_rate)
 
         # Classical RK4 on (q, qd) with the servo's prescribed quadratic motion inside the step.
-        a1, h1 = generalized_acceleration(p, g, q, qd, servo_angle, servo_rate, servo_accel)
+        a1, h1, f1 = generalized_acceleration(p, g, q, qd, servo_angle, servo_rate, servo_accel)
         qd2 = qd + half_dt * a1
-        a2, h2 = generalized_acceleration(p, g, q + half_dt * qd, qd2, servo_mid, rate_mid, servo_accel)
+        a2, h2, f2 = generalized_acceleration(p, g, q + half_dt * qd, qd2, servo_mid, rate_mid, servo_accel)
         qd3 = qd + half_dt * a2
-        a3, h3 = generalized_acceleration(p, g, q + half_dt * qd2, qd3, servo_mid, rate_mid, servo_accel)
+        a3, h3, f3 = generalized_acceleration(p, g, q + half_dt * qd2, qd3, servo_mid, rate_mid, servo_accel)
         qd4 = qd + dt * a3
-        a4, h4 = generalized_acceleration(p, g, q + dt * qd3, qd4, servo_end, new_rate, servo_accel)
+        a4, h4, f4 = generalized_acceleration(p, g, q + dt * qd3, qd4, servo_end, new_rate, servo_accel)
         sixth = dt / 6.0
         q = q + sixth * (qd + 2.0 * qd2 + 2.0 * qd3 + qd4)
         qd = qd + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         # The IMU sees the mean acceleration over the step (RK4 weights).
         head_acceleration = (h1 + 2.0 * h2 + 2.0 * h3 + h4) / 6.0
+        # The mount's impulse over the step, with the weights that advance the velocities.
+        tether_impulse = tether_impulse + sixth * (f1 + 2.0 * f2 + 2.0 * f3 + f4)
         servo_angle = servo_end
         servo_rate = new_rate
 
@@ -548,6 +590,7 @@ def integrate_fish(
     servo_rate_out[w] = servo_rate
     oscillator_phase_out[w] = phase
     head_acceleration_out[w] = head_acceleration
+    tether_force_out[w] = tether_impulse / (dt * float(substep_count))
 
 
 @wp.kernel

@@ -51,10 +51,15 @@ class State:
         self.head_acceleration = wp.zeros(world_count, dtype=wp.vec2, device=device)
         """World-frame acceleration of the head centre during the last substep [m/s^2], shape
         (world_count,), vec2."""
+        self.tether_force = wp.zeros(world_count, dtype=wp.vec3, device=device)
+        """Force and moment of the mount on the head at its centre (F_x [N], F_y [N], M_z [N m]), world
+        frame, mean over the last solver advance (its impulse over the time); zero without
+        ``FishConfig.tether``. Shape (world_count,), vec3."""
 
     def assign(self, other: State) -> None:
         """Copy every field of ``other`` into this state."""
-        for name in ("joint_q", "joint_qd", "servo_angle", "servo_rate", "oscillator_phase", "head_acceleration"):
+        names = ("joint_q", "joint_qd", "servo_angle", "servo_rate", "oscillator_phase", "head_acceleration")
+        for name in (*names, "tether_force"):
             getattr(self, name).assign(getattr(other, name))
 
 
@@ -144,6 +149,8 @@ class Model:
         """1 when the hydrodynamic forces and added mass are on, else 0."""
         self.walls_on: int = 1
         """1 when the tank walls exist, else 0."""
+        self.tether_on: int = 0
+        """1 when a rigid mount holds the head (``FishConfig.tether``), else 0."""
         self.dt_max: float = 0.0
         """Largest solver step allowed by the stability rule of models.md 2.5 [s] (see :meth:`check_dt`)."""
 
@@ -254,6 +261,7 @@ class Model:
         m.head_volume = float(c.head_volume)
         m.head_frontal_area = float(c.head_frontal_area)
         m.fluid_on = int(c.fluid)
+        m.tether_on = int(c.tether)
         m.dt_max = m._stable_dt()
         return m
 

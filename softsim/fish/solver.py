@@ -46,6 +46,7 @@ def integrate(model: Model, state_in: State, control: Control, dt: float, subste
             model.head_frontal_area,
             model.fluid_on,
             model.walls_on,
+            model.tether_on,
             state_in.joint_q,
             state_in.joint_qd,
             state_in.servo_angle,
@@ -64,6 +65,7 @@ def integrate(model: Model, state_in: State, control: Control, dt: float, subste
             state_out.servo_rate,
             state_out.oscillator_phase,
             state_out.head_acceleration,
+            state_out.tether_force,
         ],
         device=model.device,
     )
