@@ -34,6 +34,7 @@ from softsim.spec import Spec
 # importing every robot package up front.
 _ROBOT_MODULES = {
     "arm": "softsim.arm.datagen",
+    "arm-markers": "softsim.arm.datagen",
     "fish": "softsim.fish.datagen",
     "cockroach": "softsim.cockroach.datagen",
 }

@@ -13,17 +13,23 @@ arm entry therefore draws its commands from a smaller box (:data:`COMMAND_LIMIT`
 :data:`COMMAND_RATE_LIMIT` and holds them for :data:`EXCITATION_HOLD`. Each capstan is drawn on its own,
 so pulls of one tendon, antagonistic pairs (one pulled, the other released) and co-contraction all
 occur, as they do among the candidates a sampling controller proposes inside the same box.
+
+A second entry, ``arm-markers`` (:data:`MARKER_ENTRY`), is the same arm, excitation and randomisation
+with the camera also tracking markers along the arm (:data:`MARKERS`): its observations append each
+marker's position, and its state appends each marker's position and backward-difference velocity to
+the arm's 10 states (:func:`arm_marker_state`), with a conformal group per marker.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from softsim.arm.config import CameraConfig, RodArmConfig
 from softsim.arm.kernels import TENDON_COUNT
-from softsim.arm.observe import act_spec, obs_spec
+from softsim.arm.observe import MARKER_COLUMN, act_spec, check_markers, marker_names, obs_spec
 from softsim.arm.plant import MAX_TIP_SPEED, ArmPlant
 from softsim.datagen import RobotEntry, StateMap, register_robot
 from softsim.spec import Spec
@@ -89,6 +95,61 @@ STATE_MAP = StateMap(
     groups={"tip_position": (0, 1, 2)},
 )
 
+MARKER_ROBOT = "arm-markers"
+"""Registry name of the arm entry with markers (:data:`MARKER_ENTRY`)."""
+
+MARKERS = (1.0 / 3.0, 2.0 / 3.0)
+"""Marker fractions of the arm's length from the base of the ``arm-markers`` entry: fiducials at a third
+and two thirds of the arm (100 mm and 200 mm on the 300 mm arm), tracked by the tip camera, so that a
+model sees the arm's shape and not only its tip. [choice]"""
+
+
+def arm_marker_state(obs_seq: np.ndarray, dt: float) -> np.ndarray:
+    """States (T - 1, 10 + 6 M) from observations (T, 11 + 3 M) with M markers.
+
+    The first 10 components are :func:`arm_state`'s (tip position, tip velocity, capstan angles); then,
+    for each marker in observation order, its position and its backward difference
+    ``(x_k - x_{k-1}) / dt``, as for the tip.
+
+    Raises:
+        ValueError: if the observations do not have 11 + 3 M columns.
+    """
+    extra = obs_seq.shape[1] - MARKER_COLUMN
+    if extra < 0 or extra % 3:
+        raise ValueError(f"arm observations with markers have 11 + 3 M columns (M markers), got {obs_seq.shape[1]}")
+    markers = obs_seq[:, MARKER_COLUMN:].reshape(obs_seq.shape[0], -1, 3)
+    velocity = np.diff(markers, axis=0) / dt
+    per_marker = np.concatenate([markers[1:], velocity], axis=2).reshape(obs_seq.shape[0] - 1, -1)
+    return np.concatenate([arm_state(obs_seq, dt), per_marker], axis=1)
+
+
+def marker_state_map(markers: Sequence[float]) -> StateMap:
+    """State map of the arm with ``markers``: :data:`STATE_MAP`'s 10 states, then per marker its position
+    ``marker_j_x, _y, _z`` [m] and velocity ``marker_j_vx, _vy, _vz`` [m/s] (j from 1).
+
+    Groups: ``tip_position`` (components 0-2, as in :data:`STATE_MAP`) and ``marker_j_position`` for
+    each marker (components 10 + 6 (j - 1) + 0..2), so training calibrates a conformal bound per marker.
+
+    Raises:
+        ValueError: on a bad ``markers`` (see :func:`softsim.arm.observe.check_markers`).
+    """
+    count = len(check_markers(markers))
+    if count == 0:
+        raise ValueError("markers must name at least one marker; the arm without markers uses STATE_MAP")
+    positions = marker_names(markers)
+    names = list(STATE_NAMES)
+    groups = dict(STATE_MAP.groups)
+    for j in range(count):
+        groups[f"marker_{j + 1}_position"] = tuple(range(len(names), len(names) + 3))
+        names += [*positions[3 * j : 3 * j + 3], *(f"marker_{j + 1}_v{axis}" for axis in "xyz")]
+    return StateMap(
+        name="arm_tip_velocity_capstan_markers",
+        from_obs=arm_marker_state,
+        names=tuple(names),
+        lag=1,
+        groups=groups,
+    )
+
 
 def command_spec(config: RodArmConfig = CONFIG, limit: float = COMMAND_LIMIT) -> Spec:
     """The actions of the arm's datasets and models: capstan commands [rad] within +-``limit``.
@@ -115,13 +176,17 @@ def make_entry(
     camera: CameraConfig | None = None,
     parameter_ranges: dict | None = None,
     max_tip_speed: float | None = MAX_TIP_SPEED,
+    markers: Sequence[float] = (),
 ) -> RobotEntry:
-    """A registry entry for the arm; :data:`ENTRY` is the default one.
+    """A registry entry for the arm; :data:`ENTRY` is the default one, :data:`MARKER_ENTRY` the one with
+    :data:`MARKERS`.
 
     Use it to generate data of another arm with the same specs, excitation and state map, e.g. a
     stand-in for a real arm: ``make_entry(config=RodArmConfig(youngs_modulus=...,
     tendon_slack=(2e-3,) * 4), camera=CameraConfig(noise_std=1e-3), parameter_ranges={})``. The entry
-    keeps the name ``"arm"``, so its stores train and fine-tune models of the arm.
+    keeps the name ``"arm"`` (``"arm-markers"`` with markers), so its stores train and fine-tune models
+    of the arm. Stores record the number of markers (in the observation names) but not their
+    fractions: a store named ``"arm-markers"`` is read as one of :data:`MARKERS`.
 
     Args:
         config: the simulated arm; parameters not randomised keep its values.
@@ -129,7 +194,14 @@ def make_entry(
         parameter_ranges: domain randomisation (name -> (low, high)); ``None`` is
             :data:`PARAMETER_RANGES`, ``{}`` simulates ``config`` as it is.
         max_tip_speed: the plants' plausibility bound [m/s] (:class:`ArmPlant`); ``None`` turns it off.
+        markers: fractions of the arm's length of markers the camera tracks (:class:`ArmPlant`); with
+            any, the entry is named ``"arm-markers"``, its observations gain the markers' positions and
+            its state map is :func:`marker_state_map`.
+
+    Raises:
+        ValueError: on a bad ``markers`` (see :func:`softsim.arm.observe.check_markers`).
     """
+    markers = check_markers(markers)
     ranges = dict(PARAMETER_RANGES if parameter_ranges is None else parameter_ranges)
 
     def make_plant(world_count: int, parameters: dict, seed: int, device: str | None) -> ArmPlant:
@@ -147,21 +219,24 @@ def make_entry(
             camera=camera,
             parameters=overrides,
             max_tip_speed=max_tip_speed,
+            markers=markers,
         )
 
     return RobotEntry(
-        name="arm",
-        obs_spec=obs_spec(config),
+        name=MARKER_ROBOT if markers else "arm",
+        obs_spec=obs_spec(config, markers),
         act_spec=command_spec(config),
         control_dt=CONTROL_DT,
         parameter_ranges=ranges,
         make_plant=make_plant,
         act_rate_limit=COMMAND_RATE_LIMIT,
         excitation_hold=EXCITATION_HOLD,
-        state_map=STATE_MAP,
+        state_map=marker_state_map(markers) if markers else STATE_MAP,
     )
 
 
 ENTRY = make_entry()
 make_plant = ENTRY.make_plant
 register_robot(ENTRY)
+MARKER_ENTRY = make_entry(markers=MARKERS)
+register_robot(MARKER_ENTRY)

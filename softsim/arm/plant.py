@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from softsim.arm.config import CameraConfig, RodArmConfig
 from softsim.arm.model import Model
-from softsim.arm.observe import TipCamera, act_spec, obs_spec, observe
+from softsim.arm.observe import TipCamera, act_spec, check_markers, obs_spec, observe
 from softsim.arm.solver import Solver
 from softsim.params import check_positive
 
@@ -33,7 +34,14 @@ class ArmPlant:
             a step that moves any tip faster raises (``None`` turns the check off). The default, 10 m/s,
             is ten times the fastest period of the arm's data-generation excitation (20 mm in 20 ms) and
             below the 23 m/s of the rod flip in docs/learning.md ("The flip"), a jump with finite
-            numbers that no other check sees.
+            numbers that no other check sees. It watches the tip only: the free end moves farthest in a flip.
+        markers: fractions of the arm's length from the base, each in (0, 1], of markers the camera
+            tracks besides the tip; their positions follow the 11 default entries of the observation,
+            which becomes (world_count, 11 + 3 len(markers)) (:func:`softsim.arm.observe.marker_positions`
+            places them; the camera's noise and latency apply to them as to the tip). None by default.
+
+    Raises:
+        ValueError: on a bad argument, e.g. a marker fraction outside (0, 1] (the message names ``markers``).
     """
 
     def __init__(
@@ -48,8 +56,10 @@ class ArmPlant:
         camera: CameraConfig | None = None,
         parameters: dict | None = None,
         max_tip_speed: float | None = MAX_TIP_SPEED,
+        markers: Sequence[float] = (),
     ):
         self.config = config or RodArmConfig()
+        self.markers = check_markers(markers)
         self.control_dt = check_positive("control_dt", control_dt, "s")
         self.max_tip_speed = None if max_tip_speed is None else check_positive("max_tip_speed", max_tip_speed, "m/s")
         base = self.config.default_dt if dt is None else self.config.check_dt(dt)
@@ -57,10 +67,16 @@ class ArmPlant:
         self.sim_dt = self.config.check_dt(control_dt / self.substeps)
         self.model = Model.from_config(self.config, world_count=world_count, device=device, **(parameters or {}))
         self.solver = Solver(self.model)
-        self.obs_spec = obs_spec(self.config)
+        self.obs_spec = obs_spec(self.config, self.markers)
         self.act_spec = act_spec(self.config)
         self.seed = seed
-        self.camera = TipCamera(camera or CameraConfig(), control_dt=control_dt, world_count=world_count, seed=seed)
+        self.camera = TipCamera(
+            camera or CameraConfig(),
+            control_dt=control_dt,
+            world_count=world_count,
+            seed=seed,
+            marker_count=len(self.markers),
+        )
         self._control = self.model.control()
         self.state = self.model.state()
         self._next = self.model.state()
@@ -78,7 +94,7 @@ class ArmPlant:
 
     def reset(self, *, seed: int | None = None) -> np.ndarray:
         """Put every arm at rest, straight, capstans at 0, and reseed the camera noise (with ``seed``, else the
-        last seed given); returns the first observation (world_count, 11)."""
+        last seed given); returns the first observation (world_count, 11 + 3 len(markers))."""
         self.state = self.model.state()
         self._next = self.model.state()
         self._control.capstan_angle_command.zero_()
@@ -86,7 +102,7 @@ class ArmPlant:
         if seed is not None:
             self.seed = seed
         self.camera.reset(self.seed)
-        truth = observe(self.model, self.state)
+        truth = observe(self.model, self.state, self.markers)
         self._tip = truth[:, :3].copy()
         return self.camera(truth)
 
@@ -102,7 +118,7 @@ class ArmPlant:
         self.solver.step(self.model, self.state, self._next, self._control, self.sim_dt, self.substeps)
         self.state, self._next = self._next, self.state
         self.time += self.control_dt
-        truth = observe(self.model, self.state)
+        truth = observe(self.model, self.state, self.markers)
         tip = truth[:, :3]
         if self.max_tip_speed is not None:
             speed = np.linalg.norm(tip - self._tip, axis=1) / self.control_dt
