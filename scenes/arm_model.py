@@ -54,6 +54,10 @@ def _digest(description: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+ROBOTS = {"arm": arm_datagen.ENTRY, arm_datagen.MARKER_ROBOT: arm_datagen.MARKER_ENTRY}
+"""The arm entries a recipe may generate its episodes with."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class ArmModelRecipe:
     """How the arm model is made: data generation and training settings.
@@ -73,6 +77,8 @@ class ArmModelRecipe:
         batch_size: windows per gradient step.
         world_count: arms simulated together in one batched plant.
         seed: seeds the episodes, the split, the initial weights and the batches.
+        robot: the registry entry the episodes come from: ``"arm"`` (tip, velocity, capstans) or
+            ``"arm-markers"`` (the same, plus markers along the arm, softsim.arm.datagen.MARKER_ENTRY).
     """
 
     episodes: int = 600
@@ -84,8 +90,11 @@ class ArmModelRecipe:
     batch_size: int = 256
     world_count: int = 50
     seed: int = 0
+    robot: str = "arm"
 
     def __post_init__(self):
+        if self.robot not in ROBOTS:
+            raise ValueError(f"robot = {self.robot!r} must be one of {tuple(ROBOTS)}")
         for name in ("episodes", "batch_size", "world_count"):
             _check_int(name, getattr(self, name), 1)
         _check_int("seed", self.seed, 0)
@@ -123,7 +132,7 @@ class ArmModelRecipe:
         """What the simulated episodes depend on (the data key hashes it)."""
         import softsim
 
-        entry = arm_datagen.ENTRY
+        entry = self.entry
         return {
             "softsim": softsim.__version__,
             "robot": entry.name,
@@ -139,6 +148,11 @@ class ArmModelRecipe:
             "world_count": self.world_count,
             "seed": self.seed,
         }
+
+    @property
+    def entry(self):
+        """The registry entry of :attr:`robot`."""
+        return ROBOTS[self.robot]
 
     def description(self) -> dict:
         """The whole recipe (the model key hashes it)."""
@@ -211,6 +225,7 @@ def build_arm_model(
     horizons: tuple[int, ...] = DEFAULT_RECIPE.horizons,
     hidden: tuple[int, ...] = DEFAULT_RECIPE.hidden,
     seed: int = DEFAULT_RECIPE.seed,
+    robot: str = DEFAULT_RECIPE.robot,
 ) -> Path:
     """Build (or find in the cache) the arm's Neural ODE and return its checkpoint path.
 
@@ -226,16 +241,16 @@ def build_arm_model(
         device: Warp device of the simulation and torch device of the training (default as
             :func:`softsim.device.resolve_device`).
         progress: show the data-generation progress bar and print the training log and the report.
-        episodes, seconds, epochs, horizons, hidden, seed: the recipe (see :class:`ArmModelRecipe`).
+        episodes, seconds, epochs, horizons, hidden, seed, robot: the recipe (see :class:`ArmModelRecipe`).
 
     Returns:
-        Path of the checkpoint; load it with ``control.node.NeuralODE.load(path, robot="arm")``.
+        Path of the checkpoint; load it with ``control.node.NeuralODE.load(path, robot=robot)``.
 
     Raises:
         ValueError: on a bad recipe (see :class:`ArmModelRecipe`).
     """
     recipe = ArmModelRecipe(
-        episodes=episodes, seconds=seconds, epochs=epochs, horizons=horizons, hidden=hidden, seed=seed
+        episodes=episodes, seconds=seconds, epochs=epochs, horizons=horizons, hidden=hidden, seed=seed, robot=robot
     )
     out = checkpoint_path(cache_dir, recipe)
     if out.exists():
@@ -455,7 +470,7 @@ def _simulated_store(cache_dir, recipe: ArmModelRecipe, *, device, progress):
     made = 0
     if have < recipe.episodes:
         stats = generate(
-            arm_datagen.ENTRY,
+            recipe.entry,
             episodes=recipe.episodes,
             seconds=recipe.seconds,
             out=path,

@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +35,7 @@ from scenes.arm_settings import CBF_FORMS, ControllerConfig, TrialConfig, draw_t
 from scenes.arm_trials import ACTION_DIM, STATE_DIM, tendon_directions, tip_eps
 from scenes.report import Column
 from scenes.shipped import default_cache_dir
-from scenes.trials import check_count, check_seed, default_processes, run_lanes
+from scenes.trials import check_count, check_seed, default_processes
 from softsim.arm import datagen as arm_datagen
 from softsim.params import check_positive, check_scalar
 from softsim.paths import input_file, output_dir, output_file
@@ -235,21 +234,18 @@ def simulate(model, *, trials: int, task: SquareTask | None = None, recorder=Non
     return result
 
 
-def _square_lane(model_path, task, **kwargs) -> dict:
-    return arm_trials.simulate_checkpoint(model_path, task, name="arm-square", **kwargs)
-
-
 def simulate_lanes(model_path, *, processes: int, progress: bool = False, keep_frames: bool = False, **kwargs) -> dict:
-    """:func:`simulate` with the controllers split over ``processes`` processes (:func:`scenes.trials.run_lanes`;
-    the same records for any count): the first controller here, with the bar and the frames."""
+    """:func:`simulate` with the controllers split over ``processes`` processes
+    (:func:`scenes.arm_trials.simulate_lanes`; the same records for any count)."""
     task = kwargs.pop("task", None) or SquareTask()
-    controllers = tuple(kwargs.pop("controllers", CONTROLLERS))
-    return run_lanes(
-        partial(_square_lane, str(model_path), task),
-        controllers=controllers,
+    return arm_trials.simulate_lanes(
+        model_path,
+        task,
         processes=processes,
-        lead={"progress": progress, "keep_frames": keep_frames},
-        combine={"eps": lambda v: next((e for e in v if e is not None), None), "rollout_misses": sum},
+        controllers=tuple(kwargs.pop("controllers", CONTROLLERS)),
+        progress=progress,
+        keep_frames=keep_frames,
+        name="arm-square",
         **kwargs,
     )
 
@@ -375,7 +371,7 @@ def plot_tsf(metrics: dict, result: dict, task: SquareTask, path) -> None:
     )
 
 
-def plot_trajectories(result: dict, task: SquareTask, path) -> None:
+def plot_trajectories(result: dict, task: SquareTask, path, *, title: str | None = None) -> None:
     """Top view per controller: the tube, the reference and every trial's true tip trace."""
     outlines = tube_outlines(task)
 
@@ -390,7 +386,7 @@ def plot_trajectories(result: dict, task: SquareTask, path) -> None:
         {name: g["tip"] for name, g in result["groups"].items()},
         reference=result["reference"],
         lim=0.5e3 * task.side + 3e3 * task.tube_radius,
-        title="arm-square, top view: tube (green), reference (dashed), tip of every trial",
+        title=title or "arm-square, top view: tube (green), reference (dashed), tip of every trial",
         draw_task=draw_tube,
     )
 

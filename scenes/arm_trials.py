@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from functools import partial
 
 import numpy as np
 import torch
@@ -29,7 +30,7 @@ from control.safety import AdaptiveCBF
 from control.sbmpc import SBMPC, QuadraticCost
 from control.shared_rollout import DrawnSampler, SharedRollout
 from scenes.arm_settings import ControllerConfig, TrialConfig, draw_trial_parameters
-from scenes.trials import Group, check_count, run_periods, stream_seed
+from scenes.trials import Group, check_count, run_lanes, run_periods, stream_seed
 from softsim.arm import datagen as arm_datagen
 from softsim.arm.config import CameraConfig, RodArmConfig
 from softsim.arm.kernels import TENDON_COUNT
@@ -44,6 +45,7 @@ __all__ = [
     "resolve_model",
     "simulate",
     "simulate_checkpoint",
+    "simulate_lanes",
     "tendon_directions",
     "tip_eps",
     "tip_observer",
@@ -55,9 +57,10 @@ BEND_DIM = 2  # the controllers' inputs: the bending command (x, y), see tendon_
 TIP = (0, 1)
 """The state components of the tip's (x, y): what the safe sets read and the filter's error is measured on."""
 
-CONTROLLERS = {"sbmpc-cbf": "cbf", "no-cbf": "none", "pid": "pid"}
+CONTROLLERS = {"sbmpc-cbf": "cbf", "cbf-fixed": "cbf-fixed", "no-cbf": "none", "pid": "pid"}
 """The controllers the arm scenes compare, by name: the generic controller (SBMPC, adaptive CBF,
-reciprocal mapping), the same without the CBF, and the PID with feed-forward."""
+reciprocal mapping), the same filter with its adaptation off (the calibrated bound alone, ``delta_hat = 0``),
+the same without the CBF, and the PID with feed-forward."""
 
 
 def tendon_directions(arm: RodArmConfig) -> np.ndarray:
@@ -313,7 +316,7 @@ def simulate(
     trial_config: TrialConfig | None = None,
     settings: ControllerConfig | None = None,
     arm: RodArmConfig | None = None,
-    controllers=tuple(CONTROLLERS),
+    controllers=("sbmpc-cbf", "no-cbf", "pid"),
     seconds: float | None = None,
     device: str | None = None,
     keep_frames: bool = False,
@@ -508,3 +511,23 @@ def simulate_checkpoint(model_path, task, **kwargs) -> dict:
 
     net = NeuralODE.load(model_path, robot="arm", state_dim=STATE_DIM, action_dim=ACTION_DIM)
     return simulate(net, task, **kwargs)
+
+
+def _first(values):
+    return next((v for v in values if v is not None), None)
+
+
+def simulate_lanes(
+    model_path, task, *, processes: int, controllers, progress: bool = False, keep_frames: bool = False, **kwargs
+) -> dict:
+    """:func:`simulate_checkpoint` with the controllers split over ``processes`` processes
+    (:func:`scenes.trials.run_lanes`; the same records for any count): the first controller here, with the
+    bar and the frames, the others in worker processes."""
+    return run_lanes(
+        partial(simulate_checkpoint, str(model_path), task),
+        controllers=tuple(controllers),
+        processes=processes,
+        lead={"progress": progress, "keep_frames": keep_frames},
+        combine={"eps": _first, "rollout_misses": sum},
+        **kwargs,
+    )

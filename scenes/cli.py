@@ -18,6 +18,7 @@ def add_cli(sub) -> None:
     )
     scenes = run.add_subparsers(dest="scene", required=True, metavar="SCENE")
     _add_arm_square(scenes)
+    _add_arm_fatigue(scenes)
 
 
 def _scene_parser(scenes, name: str, *, help: str, description: str) -> argparse.ArgumentParser:
@@ -141,4 +142,31 @@ def _run_arm_square(args) -> int:
     common = _common(args)
     task = None if args.tube_radius is None else SquareTask(tube_radius=args.tube_radius)
     run_arm_square(**common, task=task, **_arm_configs(args))
+    return 0
+
+
+def _add_arm_fatigue(scenes) -> None:
+    p = _scene_parser(
+        scenes,
+        "arm-fatigue",
+        help="arm: the square task at cycle 0 and after 3000 load cycles, adaptive CBF against fixed and none",
+        description="The square task of arm-square on the fresh arm and on the arm after N load cycles (softer "
+        "modulus, crept tendons; docs/scenes.md): N trials each of the adaptive CBF, the same filter without "
+        "adaptation and no filter, with the model trained at cycle 0.",
+    )
+    p.add_argument("--cycles", type=float, default=3000, help="load cycles of the worn arm (default 3000)")
+    p.add_argument(
+        "--tube-radius", type=float, default=None, help="radius of the safety tube [m] (default 0.010, the paper's)"
+    )
+    _add_arm_options(p)
+    p.set_defaults(func=_run_arm_fatigue)
+
+
+def _run_arm_fatigue(args) -> int:
+    from scenes.arm_fatigue import run_arm_fatigue
+    from scenes.arm_square import SquareTask
+
+    common = _common(args)
+    task = None if args.tube_radius is None else SquareTask(tube_radius=args.tube_radius)
+    run_arm_fatigue(**common, cycles=args.cycles, task=task, **_arm_configs(args))
     return 0
