@@ -115,7 +115,7 @@ class PassThroughFilter:
         observed_state, predicted_state = self.innovation(observed_state, predicted_state)
         xo = torch.as_tensor(observed_state, dtype=torch.float64).reshape(-1)
         xp = torch.as_tensor(predicted_state, dtype=torch.float64).reshape(-1)
-        self.last_error = float((xo - xp).norm())
+        self.last_error = self.innovation.error(xo - xp)
         return self.last_error
 
     @torch.inference_mode()

@@ -31,17 +31,27 @@ class InnovationAverage:
     """The observed state a filter adapts to, from chosen components' averaged innovation.
 
     Args:
-        components: indices of the state components the error is measured on; ``None``: all of them.
+        components: indices of the state components the error is measured on; ``None``: all of them. A
+            sequence of index sequences makes groups (e.g. the (x, y) of several tracked points): the error
+            is then the largest group's norm (:meth:`error`), the one a bound per point covers.
         smoothing: weight of the newest innovation in the average, in (0, 1] (1: the raw error).
 
     With ``components=None`` and ``smoothing=1`` and no :attr:`measurement`, the states pass unchanged.
     """
 
     def __init__(self, components=None, smoothing: float = 1.0):
+        self.groups = None
         if components is not None:
-            idx = np.asarray(components, dtype=np.int64).reshape(-1)
+            grouped = len(components) > 0 and all(np.ndim(c) == 1 for c in components)
+            if grouped:
+                self.groups = [np.asarray(c, dtype=np.int64) for c in components]
+                if any(g.size == 0 for g in self.groups):
+                    raise ValueError(f"error components = {components!r}: every group must name a component")
+            idx = np.concatenate(self.groups) if grouped else np.asarray(components, dtype=np.int64).reshape(-1)
             if idx.size == 0 or idx.min() < 0 or len(set(idx.tolist())) != idx.size:
-                raise ValueError(f"error components = {np.asarray(components).tolist()} must be distinct indices >= 0")
+                raise ValueError(f"error components = {components!r} must be distinct indices >= 0")
+            if grouped:  # positions of each group's components in the state
+                self.groups = [torch.as_tensor(g) for g in self.groups]
             components = idx
         self.components = components
         self.smoothing = check_scalar("error smoothing", smoothing, "1", low=0.0, high=1.0, low_open=True)
@@ -57,6 +67,14 @@ class InnovationAverage:
     def reset(self) -> None:
         """Forget the average."""
         self._average = None
+
+    def error(self, difference) -> float:
+        """The one-step error of ``x_obs - x_pred`` (a float64 tensor or array over the state): its norm, or
+        with groups the largest group norm."""
+        d = torch.as_tensor(difference, dtype=torch.float64).reshape(-1)
+        if self.groups is None:
+            return float(d.norm())
+        return max(float(d[g].norm()) for g in self.groups)
 
     def __call__(self, observed_state, predicted_state):
         """``(observed, predicted)``: the predicted state with its components replaced by the prediction plus

@@ -181,7 +181,8 @@ class AdaptiveCBF:
             average over about 50 periods) exceeds three times this level: the model is outside the
             domain it was calibrated on.
         error_components: the state components the one-step error is measured on (those the safe set
-            reads, so that ``eps`` and ``delta_hat`` bound the same error); ``None``: the whole state.
+            reads, so that ``eps`` and ``delta_hat`` bound the same error); ``None``: the whole state; groups
+            of components (one per tracked point): the largest group's error.
         error_smoothing: weight per period of the exponential average of the innovation the mismatch
             estimate adapts to, in (0, 1] (1: the raw one-step error); :class:`control.innovation.InnovationAverage`,
             whose ``measurement`` (:attr:`innovation`) the caller may set to the sensor's reading each period.
@@ -511,7 +512,7 @@ class AdaptiveCBF:
             raise ValueError(f"observed {tuple(xo.shape)} and predicted {tuple(xp.shape)} states differ in shape")
         if not (np.isfinite(xo).all() and np.isfinite(xp).all()):
             raise ValueError("observed and predicted states must be finite")
-        err = float(torch.from_numpy(xo - xp).norm())  # torch's norm, to the last bit as before
+        err = self.innovation.error(torch.from_numpy(xo - xp))  # torch's norm, to the last bit as before
         self.last_error = err
         self.miss_rate += _MISS_WEIGHT * (float(err > self.eps[0]) - self.miss_rate)
         if self.adaptive:

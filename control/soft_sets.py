@@ -51,8 +51,11 @@ class SoftSetPenalty:
         """The control period of the current state; predicted state ``k`` (1-based) is period ``step + k``."""
 
     def set_step(self, step: int) -> None:
-        """The control-period index of the state the next candidates start from."""
+        """The control-period index of the state the next candidates start from (passed on to a wrapped
+        cost that takes it, so that penalties can be stacked)."""
         self.step = int(step)
+        if hasattr(self.cost, "set_step"):
+            self.cost.set_step(step)
 
     def set_reference(self, reference) -> None:
         """The wrapped cost's ``set_reference``."""

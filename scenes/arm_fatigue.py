@@ -14,20 +14,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict
 from functools import partial
-from pathlib import Path
 
 import numpy as np
 
-from scenes import arm_square, arm_trials, report, shipped
+from scenes import arm_run, arm_square, arm_trials, report
 from scenes.arm_settings import ControllerConfig, TrialConfig
 from scenes.arm_square import SquareTask
-from scenes.shipped import default_cache_dir
-from scenes.trials import check_count, check_seed, default_processes
 from softsim.arm.fatigue import FatigueConfig, fatigued_parameters, modulus_damage, slack_growth
-from softsim.params import check_positive
-from softsim.paths import input_file, output_dir, output_file
 
 __all__ = ["CONTROLLERS", "DEFAULT_CYCLES", "PAPER", "run_arm_fatigue"]
 
@@ -156,44 +150,39 @@ def run_arm_fatigue(
         ValueError: on a bad argument (trials < 1, cycles < 0, an unknown plant or controller), an output
             that cannot be written or a missing model, all before any work.
     """
-    say = log or (lambda _line: None)
-    check_count("trials", trials)
     cycles = check_cycles(cycles)
-    if plant not in arm_square.PLANTS:
-        raise ValueError(f"plant = {plant!r} is not one of the plants this scene runs on: sim")
-    check_seed(seed)
-    unknown = [c for c in controllers if c not in arm_trials.CONTROLLERS]
-    if unknown or not controllers:
-        raise ValueError(f"controllers must be a non-empty subset of {tuple(arm_trials.CONTROLLERS)}")
     fatigue = fatigue or FatigueConfig()
     task = task or SquareTask()
     trial_config = trial_config or TrialConfig()
     settings = settings or ControllerConfig()
-    if seconds is not None:
-        check_positive("seconds", seconds, "s")
-    processes = default_processes(device) if processes is None else check_count("processes", processes)
-    if model is not None and rebuild_model:
-        raise ValueError("give either a model checkpoint or rebuild_model, not both")
-    if model is not None:
-        input_file(model, what="model")
-    cache = Path(cache_dir or default_cache_dir()) / "arm"
-    if rebuild_model:
-        output_dir(cache, what="model cache")
-    out = output_dir(out, what="output directory")
-    if record:
-        output_file(out / "arm-fatigue.rrd", what="recording")
-    started = time.perf_counter()
-    model_path, source = arm_trials.resolve_model(
+    plan = arm_run.plan_run(
+        "arm-fatigue",
+        trials=trials,
+        out=out,
+        plant=plant,
+        seed=seed,
+        controllers=controllers,
+        seconds=seconds,
+        processes=processes,
+        device=device,
+        model=model,
+        rebuild_model=rebuild_model,
+        cache_dir=cache_dir,
+        record=record,
+        log=log,
+    )
+    say, out, processes = plan.say, plan.out, plan.processes
+    model_path, source = arm_run.resolve_model(
         model,
         rebuild_model=rebuild_model,
         recipe=arm_square.MODEL_RECIPE if model_recipe is None else model_recipe,
-        cache=cache,
+        cache=plan.cache,
         device=device,
         progress=progress,
         say=say,
         what="the arm model (trained at cycle 0)",
     )
-    model_s = time.perf_counter() - started
+    model_s = time.perf_counter() - plan.started
     results, metrics = {}, {}
     counts = [0.0, cycles] if cycles > 0 else [0.0]
     for n in counts:
@@ -226,42 +215,32 @@ def run_arm_fatigue(
             arm_square.record_result(recorder, results[worn], task)
         finally:
             recorder.close()
-    from softsim.device import resolve_device
-    from softsim.provenance import provenance
-
+    head = arm_run.report_head(
+        plan,
+        plant=plant,
+        trials=trials,
+        seed=seed,
+        seconds=results[worn]["steps"] * task.control_dt,
+        configs={"fatigue_config": fatigue, "task": task, "trial_config": trial_config, "controller_config": settings},
+        model_path=model_path,
+        source=source,
+        eps=results[worn]["eps"],
+        device=device,
+    )
+    wear = {
+        label: {"modulus_damage": float(modulus_damage(n, fatigue)), "slack_growth_m": float(slack_growth(n, fatigue))}
+        for label, n in zip(results, counts, strict=True)
+    }
+    extra = {
+        "cycles": counts,
+        "wear": wear,
+        "paper": PAPER,
+        "controllers": metrics,
+        "rollout_misses": sum(r["rollout_misses"] for r in results.values()),
+        "model_s": model_s,
+    }
     written = report.write_metrics(
-        out / "metrics.json",
-        {
-            "scene": "arm-fatigue",
-            "plant": plant,
-            "trials": trials,
-            "seed": seed,
-            "seconds": results[worn]["steps"] * task.control_dt,
-            "cycles": counts,
-            "wear": {
-                label: {
-                    "modulus_damage": float(modulus_damage(n, fatigue)),
-                    "slack_growth_m": float(slack_growth(n, fatigue)),
-                }
-                for label, n in zip(results, counts, strict=True)
-            },
-            "fatigue_config": asdict(fatigue),
-            "task": asdict(task),
-            "trial_config": asdict(trial_config),
-            "controller_config": asdict(settings),
-            "model": {
-                "checkpoint": str(model_path),
-                "source": source,
-                "sha256": shipped.sha256(model_path),
-                "tip_eps_mm": [1e3 * e for e in results[worn]["eps"] or []],
-            },
-            "provenance": provenance(resolve_device(device)),
-            "paper": PAPER,
-            "controllers": metrics,
-            "rollout_misses": sum(r["rollout_misses"] for r in results.values()),
-            "model_s": model_s,
-            "wall_s": time.perf_counter() - started,
-        },
+        out / "metrics.json", {**head, **extra, "wall_s": time.perf_counter() - plan.started}
     )
     for label in results:
         arm_square.plot_trajectories(

@@ -356,7 +356,9 @@ def evaluate_tip(model, store, *, times: Sequence[float] = REPORT_TIMES) -> dict
     from control.training import evaluate, load_trajectories
 
     if not isinstance(model, NeuralODE):
-        model = NeuralODE.load(model, robot="arm")
+        model = NeuralODE.load(model)
+    if model.robot not in ROBOTS:
+        raise ValueError(f"the checkpoint is for {model.robot!r}, not one of the arm entries {tuple(ROBOTS)}")
     trajs, dt, _smap = load_trajectories(store)
     horizon = max(round(float(t) / dt) for t in times)
     return tip_rmse(evaluate(model, trajs, horizon=horizon), dt, times)
@@ -379,7 +381,7 @@ def fresh_tip_rmse(
 ) -> dict[float, float]:
     """Open-loop tip-position RMSE [m] of ``model`` on episodes generated now, none of which it saw.
 
-    The episodes are the recipe's kind (the arm's registry entry: randomised arms, its excitation), drawn
+    The episodes are the recipe's kind (the model's arm registry entry: randomised arms, its excitation), drawn
     with run seed ``seed`` into a temporary store; horizons as :data:`REPORT_TIMES` up to the model's
     recorded report horizon.
     """
@@ -389,13 +391,15 @@ def fresh_tip_rmse(
     from softsim.datagen import generate
 
     if not isinstance(model, NeuralODE):
-        model = NeuralODE.load(model, robot="arm")
+        model = NeuralODE.load(model)
+    if model.robot not in ROBOTS:
+        raise ValueError(f"the checkpoint is for {model.robot!r}, not one of the arm entries {tuple(ROBOTS)}")
     horizon = int(model.extra.get("arm_model", {}).get("report_horizon") or len(model.extra["horizon_rmse"]))
     times = [t for t in REPORT_TIMES if round(t / arm_datagen.CONTROL_DT) <= horizon]
     with tempfile.TemporaryDirectory(prefix="softsim-fresh-") as tmp:
         store = Path(tmp) / "fresh.zarr"
         generate(
-            arm_datagen.ENTRY,
+            ROBOTS[model.robot],
             episodes=episodes,
             seconds=seconds,
             out=store,
@@ -417,7 +421,7 @@ def ship_record(checkpoint, recipe: ArmModelRecipe, *, scene: str, command: str,
     from control.node import NeuralODE
     from softsim.provenance import provenance
 
-    model = NeuralODE.load(checkpoint, robot="arm")
+    model = NeuralODE.load(checkpoint, robot=recipe.robot)
     report = model.extra.get("arm_model") or {}
     return {
         "scene": scene,

@@ -111,6 +111,16 @@ class ControllerConfig:
     """Forgetting rate of the online mismatch estimate (control.safety.AdaptiveCBF default). [guess]"""
     error_growth: float = 1.0
     """Growth rho of a one-step mismatch over the horizon (1: linear, no contraction assumed). [guess]"""
+    soft_weight: float = 1.0e6
+    """Weight of the squared slack of a task's soft set in the cost [1/m^2] (control.soft_sets.SoftSetPenalty;
+    arm-obstacle's tube, which gives way to the obstacle): the tracking weight's, 1 per mm^2 of slack.
+    [choice]"""
+    barrier_weight: float = 1.0e7
+    """Weight of the squared slack of a task's hard set in the cost [1/m^2] (from barrier_margin inside its
+    boundary; arm-obstacle's post): ten times the tracking weight. [guess]"""
+    barrier_margin: float = 0.010
+    """How far inside the hard set's boundary its cost penalty starts [m] (arm-obstacle: 5 mm gave ASF min
+    2.8 mm, 10 mm 7.0 mm on one 9 s trial, docs/scenes.md). [measured]"""
     fallback_tolerance: float = 0.0
     """The CBF's fallback takes the candidate nearest the optimum among those within this much [m] of the
     largest smallest TSF (control.safety.AdaptiveCBF; 0: the largest smallest TSF itself). [choice]"""
@@ -164,6 +174,9 @@ class ControllerConfig:
             check_nonnegative(f"pid_gains {name}", g, "")
         check_nonnegative("pid_feedforward", self.pid_feedforward, "rad/m")
         check_nonnegative("fallback_tolerance", self.fallback_tolerance, "m")
+        check_nonnegative("soft_weight", self.soft_weight, "1/m^2")
+        check_nonnegative("barrier_weight", self.barrier_weight, "1/m^2")
+        check_nonnegative("barrier_margin", self.barrier_margin, "m")
         if self.cbf_form not in CBF_FORMS:
             raise ValueError(f"cbf_form = {self.cbf_form!r} must be one of {CBF_FORMS}")
         if self.check_horizon is not None and not (

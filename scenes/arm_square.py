@@ -23,22 +23,19 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from control.safety import SafeSet, Tube
-from scenes import arm_trials, report, shipped
+from scenes import arm_run, arm_trials, report
 from scenes.arm_settings import CBF_FORMS, ControllerConfig, TrialConfig, draw_trial_parameters
 from scenes.arm_trials import ACTION_DIM, STATE_DIM, tendon_directions, tip_eps
 from scenes.report import Column
 from scenes.shipped import default_cache_dir
-from scenes.trials import check_count, check_seed, default_processes
 from softsim.arm import datagen as arm_datagen
 from softsim.params import check_positive, check_scalar
-from softsim.paths import input_file, output_dir, output_file
 
 __all__ = [
     "ACTION_DIM",
@@ -65,7 +62,7 @@ __all__ = [
     "tube_outlines",
 ]
 
-PLANTS = ("sim",)
+PLANTS = arm_run.PLANTS
 """Plants the scene runs on: ``sim`` is the Warp arm (``softsim.arm.plant.ArmPlant``)."""
 
 CONTROLLERS = ("sbmpc-cbf", "no-cbf", "pid")
@@ -466,42 +463,40 @@ def run_arm_square(
             output that cannot be written or a missing model (all checked before any work), or a model
             that does not fit the arm.
     """
-    say = log or (lambda _line: None)
-    check_count("trials", trials)
-    if plant not in PLANTS:
-        raise ValueError(f"plant = {plant!r} is not one of the plants this scene runs on: {', '.join(PLANTS)}")
-    check_seed(seed)
     task = task or SquareTask()
     trial_config = trial_config or TrialConfig()
     settings = settings or ControllerConfig()
-    if seconds is not None:
-        check_positive("seconds", seconds, "s")
-    processes = default_processes(device) if processes is None else check_count("processes", processes)
-    if model is not None and rebuild_model:
-        raise ValueError("give either a model checkpoint or rebuild_model, not both")
-    if model is not None:
-        input_file(model, what="model")
-    cache = Path(cache_dir or default_cache_dir()) / "arm"
-    if rebuild_model:
-        output_dir(cache, what="model cache")
-    out = output_dir(out, what="output directory")
-    if record:
-        output_file(out / "arm-square.rrd", what="recording")
-    started = time.perf_counter()
-    model_path, source = arm_trials.resolve_model(
+    plan = arm_run.plan_run(
+        "arm-square",
+        trials=trials,
+        out=out,
+        plant=plant,
+        seed=seed,
+        controllers=controllers,
+        seconds=seconds,
+        processes=processes,
+        device=device,
+        model=model,
+        rebuild_model=rebuild_model,
+        cache_dir=cache_dir,
+        record=record,
+        log=log,
+    )
+    say, out = plan.say, plan.out
+    model_path, source = arm_run.resolve_model(
         model,
         rebuild_model=rebuild_model,
         recipe=MODEL_RECIPE if model_recipe is None else model_recipe,
-        cache=cache,
+        cache=plan.cache,
         device=device,
         progress=progress,
         say=say,
         what="the arm-square model",
     )
-    model_s = time.perf_counter() - started
+    model_s = time.perf_counter() - plan.started
     result = simulate_lanes(  # loads the model first, refusing a misfit checkpoint
         model_path,
-        processes=int(processes),
+        processes=plan.processes,
         keep_frames=record,
         progress=progress,
         trials=trials,
@@ -524,33 +519,21 @@ def run_arm_square(
         finally:
             recorder.close()
     metrics = summarize(result, task)
-    from softsim.device import resolve_device
-    from softsim.provenance import provenance
-
+    head = arm_run.report_head(
+        plan,
+        plant=plant,
+        trials=trials,
+        seed=seed,
+        seconds=result["steps"] * task.control_dt,
+        configs={"task": task, "trial_config": trial_config, "controller_config": settings},
+        model_path=model_path,
+        source=source,
+        eps=result["eps"],
+        device=device,
+    )
+    extra = {"paper": PAPER, "controllers": metrics, "rollout_misses": result["rollout_misses"], "model_s": model_s}
     written = report.write_metrics(
-        out / "metrics.json",
-        {
-            "scene": "arm-square",
-            "plant": plant,
-            "trials": trials,
-            "seed": seed,
-            "seconds": result["steps"] * task.control_dt,
-            "task": asdict(task),
-            "trial_config": asdict(trial_config),
-            "controller_config": asdict(settings),
-            "model": {
-                "checkpoint": str(model_path),
-                "source": source,
-                "sha256": shipped.sha256(model_path),
-                "tip_eps_mm": [1e3 * e for e in result["eps"] or []],
-            },
-            "provenance": provenance(resolve_device(device)),
-            "paper": PAPER,
-            "controllers": metrics,
-            "rollout_misses": result["rollout_misses"],
-            "model_s": model_s,
-            "wall_s": time.perf_counter() - started,
-        },
+        out / "metrics.json", {**head, **extra, "wall_s": time.perf_counter() - plan.started}
     )
     plot_tsf(metrics, result, task, out / "tsf_boxplot.png")
     plot_trajectories(result, task, out / "trajectories.png")

@@ -22,13 +22,13 @@ import numpy as np
 import torch
 
 from control.baselines import PID, PassThroughFilter
-from control.conformal import ConformalBound
 from control.controller import GenericController
-from control.observer import AlphaBetaObserver
 from control.paper_cbf import PaperCBF
 from control.safety import AdaptiveCBF
 from control.sbmpc import SBMPC, QuadraticCost
 from control.shared_rollout import DrawnSampler, SharedRollout
+from control.soft_sets import SoftSetPenalty
+from scenes.arm_layout import TIP_LAYOUT, ArmLayout, tip_eps
 from scenes.arm_settings import ControllerConfig, TrialConfig, draw_trial_parameters
 from scenes.trials import Group, check_count, run_lanes, run_periods, stream_seed
 from softsim.arm import datagen as arm_datagen
@@ -40,22 +40,17 @@ __all__ = [
     "BEND_DIM",
     "CONTROLLERS",
     "STATE_DIM",
-    "TIP",
     "bend_limit",
-    "resolve_model",
     "simulate",
     "simulate_checkpoint",
     "simulate_lanes",
     "tendon_directions",
     "tip_eps",
-    "tip_observer",
 ]
 
 STATE_DIM = len(arm_datagen.STATE_NAMES)  # 10: tip position, tip velocity, capstan angles
 ACTION_DIM = TENDON_COUNT  # the model's inputs: the four capstan commands
 BEND_DIM = 2  # the controllers' inputs: the bending command (x, y), see tendon_directions
-TIP = (0, 1)
-"""The state components of the tip's (x, y): what the safe sets read and the filter's error is measured on."""
 
 CONTROLLERS = {"sbmpc-cbf": "cbf", "cbf-fixed": "cbf-fixed", "no-cbf": "none", "pid": "pid"}
 """The controllers the arm scenes compare, by name: the generic controller (SBMPC, adaptive CBF,
@@ -85,55 +80,9 @@ def tendon_directions(arm: RodArmConfig) -> np.ndarray:
     return out
 
 
-def tip_eps(model, horizon: int) -> np.ndarray:
-    """The checkpoint's conformal bound eps_j (j = 1..horizon) on the tip's (x, y) prediction error [m].
-
-    Reads the tip-position bound training calibrates (``extra["conformal_groups"]["tip_position"]``, from
-    the arm's state map), else ``extra["conformal_tip"]`` (checkpoints of softsim 0.1.2 and earlier), else
-    ``extra["conformal"]``. A bound on a superset of (x, y), such as the tip position (x, y, z), bounds
-    the (x, y) error too; one over the whole state (metres, metres per second and radians together) is
-    refused: its norm is not a length.
-
-    Raises:
-        ValueError: if the checkpoint has no bound on components including 0 and 1, or one shorter than
-            the horizon.
-    """
-    extra = getattr(model, "extra", {}) or {}
-    candidates = [(extra.get("conformal_groups") or {}).get("tip_position"), extra.get("conformal_tip")]
-    for stored in [*candidates, extra.get("conformal")]:
-        if stored:
-            bound = ConformalBound.from_dict(stored)
-            if bound.components is not None and {0, 1} <= set(bound.components):
-                break
-    else:
-        raise ValueError(
-            "the checkpoint carries no conformal bound on the tip position; train it with `softsim train` on "
-            "arm data (softsim 0.1.3 or later calibrates one), with too few held-out windows it has none"
-        )
-    if bound.horizon < horizon:
-        raise ValueError(f"the checkpoint's tip bound covers {bound.horizon} steps, the horizon is {horizon}")
-    return np.asarray(bound.eps[:horizon], dtype=np.float64)
-
-
 def bend_limit(directions: np.ndarray, common: float) -> float:
     """Largest |v_x|, |v_y| [rad] for which every capstan command ``D v + common`` stays in the training box."""
     return (arm_datagen.COMMAND_LIMIT - common) / float(np.abs(directions).sum(axis=1).max())
-
-
-def tip_observer(settings: ControllerConfig, dt: float, delay: int = 0) -> AlphaBetaObserver:
-    """The arm's state estimate: the camera's tip position (state 0-2) with its velocity (3-5) blended with
-    the model's prediction, the stepper angles (6-9) as they are, and the model's one-step tip bias."""
-    return AlphaBetaObserver(
-        state_dim=STATE_DIM,
-        position=(0, 1, 2),
-        velocity=(3, 4, 5),
-        direct=range(6, 6 + TENDON_COUNT),
-        position_gain=settings.position_gain,
-        velocity_gain=settings.velocity_gain,
-        offset_gain=settings.offset_gain,
-        dt=dt,
-        delay=delay,
-    )
 
 
 def _torch_device(device: str) -> torch.device:
@@ -142,11 +91,11 @@ def _torch_device(device: str) -> torch.device:
     return torch.device("cpu")
 
 
-def _safety_filter(kind: str, safe_set, eps, settings: ControllerConfig):
+def _safety_filter(kind: str, safe_set, eps, settings: ControllerConfig, layout: ArmLayout):
     """The filter of a sampling controller: the CBF (``"cbf"``; ``"cbf-fixed"`` without adaptation), or the
     pass-through that reports the same one-step error (``"none"``). Each measures its error on the tip's
-    (x, y), averaged (ControllerConfig.mismatch_smoothing; docs/scenes.md)."""
-    error = {"error_components": TIP, "error_smoothing": settings.mismatch_smoothing}
+    (x, y) (and the markers', with them), averaged (ControllerConfig.mismatch_smoothing; docs/scenes.md)."""
+    error = {"error_components": layout.error_components, "error_smoothing": settings.mismatch_smoothing}
     if kind == "none":
         return PassThroughFilter(safe_set, **error)
     form = {"robust": (AdaptiveCBF, {"error_growth": settings.error_growth}), "paper": (PaperCBF, {})}
@@ -187,11 +136,13 @@ def _mpc_controller(view, cost, safety_filter, settings: ControllerConfig, *, se
 class _ArmGroup(Group):
     """One controller's plants over all trials and the records every arm scene keeps."""
 
-    def __init__(self, name, plant, safe_set, *, frames: list | None):
+    def __init__(self, name, plant, safe_set, *, frames: list | None, node_metric=None):
         super().__init__(name, plant)
-        self.safe_set = safe_set
+        self.safe_set = safe_set  # its h of the tip is the TSF
         self.frames = frames  # trial 0's rod per period (the first group only, when recording)
+        self.node_metric = node_metric  # a task's function of every rod node, (W, N + 1, 3) -> (W,) [m]
         self.obs = None
+        self.asf = []
         self.tip, self.observed, self.commands, self.tsf = [], [], [], []
         self.intervened, self.fallback, self.step_s, self.prediction_error = [], [], [], []
         self.mismatch, self.predicted, self.degraded = [], [], []
@@ -203,6 +154,8 @@ class _ArmGroup(Group):
         self.observed.append(obs[:, :3].copy())
         x = torch.as_tensor(np.asarray(tip[:, :2], dtype=np.float64))
         self.tsf.append(self.safe_set.h(x, step=torch.as_tensor(np.asarray(k))).numpy())
+        if self.node_metric is not None:
+            self.asf.append(np.asarray(self.node_metric(self.plant.node_positions().astype(np.float64))))
         if self.frames is not None:
             self.frames.append((self.plant.node_positions()[0], self.plant.state.tendon_tension.numpy()[0]))
 
@@ -220,6 +173,8 @@ class _ArmGroup(Group):
         """The records as arrays over (trial, period); docs in :func:`simulate`."""
         names = ("tip", "observed", "commands", "tsf", "intervened", "fallback", "step_s")
         names += ("prediction_error", "mismatch", "predicted", "degraded")
+        if self.node_metric is not None:
+            names += ("asf",)
         return {name: np.stack(getattr(self, name), axis=1) for name in names}
 
 
@@ -227,9 +182,22 @@ class _PIDGroup(_ArmGroup):
     """The PID with feed-forward on the camera's tip (x, y), one per trial."""
 
     def __init__(
-        self, name, plant, safe_set, *, frames, trials, reference_xy, settings, limit, directions, common, horizon
+        self,
+        name,
+        plant,
+        safe_set,
+        *,
+        frames,
+        node_metric,
+        trials,
+        reference_xy,
+        settings,
+        limit,
+        directions,
+        common,
+        horizon,
     ):
-        super().__init__(name, plant, safe_set, frames=frames)
+        super().__init__(name, plant, safe_set, frames=frames, node_metric=node_metric)
         kp, ki, kd = settings.pid_gains
         dt = plant.control_dt
         self.controllers = [
@@ -270,8 +238,24 @@ class _PIDGroup(_ArmGroup):
 class _SamplingGroup(_ArmGroup):
     """The generic controller (with or without its CBF), one per trial, rolled out together."""
 
-    def __init__(self, name, plant, safe_set, *, frames, shared, controllers, observers, offsets, tdev, mapping):
-        super().__init__(name, plant, safe_set, frames=frames)
+    def __init__(
+        self,
+        name,
+        plant,
+        safe_set,
+        *,
+        frames,
+        node_metric,
+        shared,
+        controllers,
+        observers,
+        offsets,
+        tdev,
+        mapping,
+        layout,
+    ):
+        super().__init__(name, plant, safe_set, frames=frames, node_metric=node_metric)
+        self.layout = layout
         self.shared, self.controllers, self.observers = shared, controllers, observers
         self.views = [c.model for c in controllers]
         self.offsets, self.tdev = offsets, tdev
@@ -282,8 +266,8 @@ class _SamplingGroup(_ArmGroup):
         for w, (c, est) in enumerate(zip(self.controllers, self.observers, strict=True)):
             t0 = time.perf_counter()
             z = obs[w]
-            x = est(z[:3], z[7 : 7 + TENDON_COUNT], c.predicted_next)
-            c.safety_filter.innovation.measurement = est.compensated[:2]
+            x = est(z[list(self.layout.obs_position)], z[7 : 7 + TENDON_COUNT], c.predicted_next)
+            c.safety_filter.innovation.measurement = est.compensated[self.layout.measured_xy]
             Us.append(c.sampler.draw().actions)
             xs.append(torch.as_tensor(x, dtype=torch.float32, device=self.tdev))
             draw_s.append(time.perf_counter() - t0)
@@ -323,6 +307,7 @@ def simulate(
     progress: bool = False,
     name: str = "arm",
     parameters_of=None,
+    layout: ArmLayout = TIP_LAYOUT,
 ) -> dict:
     """Run ``trials`` trials of every controller in ``controllers`` on ``task``; return the per-period records.
 
@@ -363,9 +348,10 @@ def simulate(
     unknown = [c for c in controllers if c not in CONTROLLERS]
     if unknown or not controllers:
         raise ValueError(f"controllers must be a non-empty subset of {tuple(CONTROLLERS)}, got {tuple(controllers)}")
-    if (model.state_dim, model.action_dim) != (STATE_DIM, ACTION_DIM):
+    n = layout.state_dim
+    if (model.state_dim, model.action_dim) != (n, ACTION_DIM):
         raise ValueError(
-            f"the arm model must have n = {STATE_DIM}, m = {ACTION_DIM}; got {model.state_dim}, {model.action_dim}"
+            f"the {layout.robot} model must have n = {n}, m = {ACTION_DIM}; got {model.state_dim}, {model.action_dim}"
         )
     if not math.isclose(model.dt, task.control_dt, rel_tol=1e-9):
         raise ValueError(f"the model's period {model.dt} s differs from the task's {task.control_dt} s")
@@ -375,24 +361,44 @@ def simulate(
     steps = task.step_count(seconds)
     H = settings.horizon
     dt = task.control_dt
-    safe_set = task.safe_set()
-    eps = tip_eps(model, H) if any(CONTROLLERS[c].startswith("cbf") for c in controllers) else None
+    safe_set = task.safe_set()  # what the filter enforces
+    tube = task.tube() if hasattr(task, "tube") else safe_set  # whose h of the tip is the TSF
+    node_metric = getattr(task, "node_metric", None)
+    eps = layout.bound(model, H) if any(CONTROLLERS[c].startswith("cbf") for c in controllers) else None
     # Reference positions per period, a horizon past the end (the cost of the last periods looks ahead).
     reference_xy = task.reference(np.arange(steps + H + 1) * dt)
-    ref_full = np.zeros((steps + H + 1, STATE_DIM))
+    ref_full = np.zeros((steps + H + 1, n))
     ref_full[:, :2] = reference_xy
     ref_full[1:, 3:5] = np.diff(reference_xy, axis=0) / dt  # backward differences, as the state map's velocity
-    weights = np.zeros(STATE_DIM)
+    weights = np.zeros(n)
     weights[:2] = settings.position_weight
     weights[3:5] = settings.velocity_weight
-    terminal = np.zeros(STATE_DIM)
+    terminal = np.zeros(n)
     terminal[:2] = settings.terminal_weight
-    cost = QuadraticCost(
-        state_weight=weights,
-        action_weight=settings.action_weight,
-        reference=ref_full[1 : H + 1],
-        terminal_weight=terminal,
-    )
+
+    def make_cost(filtered: bool):
+        """The sampling controllers' cost; a task may have it penalise sets (control.soft_sets), e.g. a tube
+        that gives way to an obstacle, and the obstacle itself for the controllers with the safety filter."""
+        made = QuadraticCost(
+            state_weight=weights,
+            action_weight=settings.action_weight,
+            reference=ref_full[1 : H + 1],
+            terminal_weight=terminal,
+        )
+        for penalised_set, weight, margin in task.cost_sets(settings, filtered=filtered):
+            made = SoftSetPenalty(made, penalised_set, weight=weight, margin=margin)
+        return made
+
+    costs = {}
+    if hasattr(task, "cost_sets"):
+        costs = {filtered: make_cost(filtered) for filtered in (True, False)}
+    else:
+        costs[True] = costs[False] = QuadraticCost(
+            state_weight=weights,
+            action_weight=settings.action_weight,
+            reference=ref_full[1 : H + 1],
+            terminal_weight=terminal,
+        )
 
     parameters = [draw_trial_parameters(trial_config, arm, seed=seed, trial=i) for i in range(trials)]
     if parameters_of is not None:
@@ -419,14 +425,16 @@ def simulate(
             dt=trial_config.solver_dt_fraction * arm.critical_dt,
             camera=camera,
             parameters=stacked,
+            markers=layout.markers,
         )
         kept = frames if not groups else None
         if CONTROLLERS[name_] == "pid":
             group = _PIDGroup(
                 name_,
                 plant,
-                safe_set,
+                tube,
                 frames=kept,
+                node_metric=node_metric,
                 trials=trials,
                 reference_xy=reference_xy,
                 settings=settings,
@@ -440,8 +448,8 @@ def simulate(
             controllers_ = [
                 _mpc_controller(
                     shared.view(),
-                    cost,
-                    _safety_filter(kind, safe_set, eps, settings),
+                    costs[kind != "none"],
+                    _safety_filter(kind, safe_set, eps, settings, layout),
                     settings,
                     seed=s,
                     device=tdev,
@@ -452,19 +460,24 @@ def simulate(
             group = _SamplingGroup(
                 name_,
                 plant,
-                safe_set,
+                tube,
                 frames=kept,
+                node_metric=node_metric,
                 shared=shared,
                 controllers=controllers_,
-                observers=[tip_observer(settings, dt, delay) for _ in range(trials)],
+                observers=[layout.observer(settings, dt, delay) for _ in range(trials)],
                 offsets=settings.offset_gain > 0,
                 tdev=tdev,
                 mapping=(directions, common),
+                layout=layout,
             )
         groups.append(group)
 
     def before(k):
-        cost.set_reference(ref_full[k + 1 : k + H + 1])
+        for cost in {id(c): c for c in costs.values()}.values():
+            cost.set_reference(ref_full[k + 1 : k + H + 1])
+            if hasattr(cost, "set_step"):
+                cost.set_step(k)
 
     run_periods(groups, steps, device=device, name=name, progress=progress, before=before)
     result = {
@@ -480,36 +493,12 @@ def simulate(
     return result
 
 
-def resolve_model(model, *, rebuild_model: bool, recipe: dict, cache, device, progress: bool, say, what: str):
-    """The checkpoint an arm scene runs and where it came from: ``(path, "given" | "shipped" | "rebuilt")``.
-
-    ``model`` if given; else, with ``rebuild_model``, :func:`scenes.arm_model.build_arm_model` with
-    ``recipe`` in ``cache`` (``say`` announces the build's cost first when it is not cached); else the
-    shipped arm-square model (:func:`scenes.shipped.verify`).
-    """
-    from pathlib import Path
-
-    from scenes import shipped
-
-    if rebuild_model:
-        from scenes.arm_model import ArmModelRecipe, build_arm_model, checkpoint_path
-
-        if not checkpoint_path(cache, ArmModelRecipe(**recipe)).exists():
-            say(
-                f"building {what} (simulated data, then training): 6 to 7 minutes on a 2-core CPU; "
-                f"cached in {cache} for later runs"
-            )
-        return Path(build_arm_model(cache, device=device, progress=progress, **recipe)), "rebuilt"
-    if model is None:
-        return Path(shipped.verify("arm-square")), "shipped"
-    return Path(model), "given"
-
-
 def simulate_checkpoint(model_path, task, **kwargs) -> dict:
     """:func:`simulate` with the model loaded from its checkpoint (what each process of a scene runs)."""
     from control.node import NeuralODE
 
-    net = NeuralODE.load(model_path, robot="arm", state_dim=STATE_DIM, action_dim=ACTION_DIM)
+    layout = kwargs.get("layout", TIP_LAYOUT)
+    net = NeuralODE.load(model_path, robot=layout.robot, state_dim=layout.state_dim, action_dim=ACTION_DIM)
     return simulate(net, task, **kwargs)
 
 

@@ -18,6 +18,7 @@ def add_cli(sub) -> None:
     )
     scenes = run.add_subparsers(dest="scene", required=True, metavar="SCENE")
     _add_arm_square(scenes)
+    _add_arm_obstacle(scenes)
     _add_arm_fatigue(scenes)
 
 
@@ -169,4 +170,33 @@ def _run_arm_fatigue(args) -> int:
     common = _common(args)
     task = None if args.tube_radius is None else SquareTask(tube_radius=args.tube_radius)
     run_arm_fatigue(**common, cycles=args.cycles, task=task, **_arm_configs(args))
+    return 0
+
+
+def _add_arm_obstacle(scenes) -> None:
+    p = _scene_parser(
+        scenes,
+        "arm-obstacle",
+        help="arm: the square task around a vertical post; the arm's surface must not touch it",
+        description="The square task of arm-square with a vertical post in the arm's way (docs/scenes.md): N trials "
+        "of the generic controller (the CBF on the post, the tube as a soft set), the same without the CBF, and "
+        "PID; the arm-surface and tube safety functions, a table, metrics.json, plots, a recording.",
+    )
+    p.add_argument("--post-x", type=float, default=None, help="x of the post's axis [m] (default 0)")
+    p.add_argument("--post-y", type=float, default=None, help="y of the post's axis [m] (default 0.074)")
+    p.add_argument("--post-radius", type=float, default=None, help="radius of the post [m] (default 0.020)")
+    _add_arm_options(p)
+    p.set_defaults(func=_run_arm_obstacle)
+
+
+def _run_arm_obstacle(args) -> int:
+    from scenes.arm_obstacle import ObstacleTask, run_arm_obstacle
+
+    common = _common(args)
+    default = ObstacleTask.__dataclass_fields__
+    x = args.post_x if args.post_x is not None else default["post_xy"].default[0]
+    y = args.post_y if args.post_y is not None else default["post_xy"].default[1]
+    radius = args.post_radius if args.post_radius is not None else default["post_radius"].default
+    task = ObstacleTask(post_xy=(x, y), post_radius=radius)
+    run_arm_obstacle(**common, task=task, **_arm_configs(args))
     return 0

@@ -88,3 +88,15 @@ def test_a_measurement_of_the_wrong_size_is_refused():
     avg.measurement = np.zeros(3)
     with pytest.raises(ValueError, match="3 entries"):
         avg(np.zeros(4), np.zeros(4))
+
+
+def test_groups_give_the_largest_point_error_that_a_bound_per_point_covers():
+    """Two tracked points off by 3 mm and 4 mm: the grouped error is 4 mm (the joint norm would be 5 mm)."""
+    tube = Tube(np.array([[0.0, 0.0], [0.1, 0.0]]), 0.01, indices=(0, 1))
+    observed, predicted = np.array([0.003, 0.0, 7.0, 0.0, 0.004]), np.zeros(5)
+    grouped = AdaptiveCBF(tube, gamma=0.5, eps=[0.0], error_components=((0, 1), (3, 4)))
+    assert grouped.update(observed, predicted) == pytest.approx(0.004, rel=1e-12)
+    joint = PassThroughFilter(tube, error_components=(0, 1, 3, 4))
+    assert joint.update(observed, predicted) == pytest.approx(0.005, rel=1e-12)
+    with pytest.raises(ValueError, match="distinct"):
+        InnovationAverage(components=((0, 1), (1, 2)))

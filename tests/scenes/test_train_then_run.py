@@ -31,5 +31,5 @@ def test_a_trained_checkpoint_runs_the_scene(tmp_path, capsys):
     assert main([*run, "--model", str(checkpoint), "--out", str(out), "--processes", "1"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["model"]["source"] == "given" and metrics["model"]["checkpoint"] == str(checkpoint)
-    assert len(metrics["model"]["tip_eps_mm"]) == 6
-    assert metrics["model"]["tip_eps_mm"][0] == pytest.approx(1e3 * tip.eps[0])
+    assert len(metrics["model"]["eps_mm"]) == 6
+    assert metrics["model"]["eps_mm"][0] == pytest.approx(1e3 * tip.eps[0])
