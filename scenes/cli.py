@@ -16,6 +16,7 @@ def add_cli(sub) -> None:
         help="run one of the paper's scenes",
         description="The paper's experiments from the command line; 'softsim run SCENE --help' for a scene's options.",
     )
+    run.print_usage = lambda file=None: None  # a bad scene name is one line (the error), not the usage too
     scenes = run.add_subparsers(dest="scene", required=True, metavar="SCENE")
     _add_arm_square(scenes)
     _add_arm_obstacle(scenes)

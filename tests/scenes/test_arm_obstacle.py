@@ -107,3 +107,19 @@ def test_a_short_run_keeps_ours_clear_where_the_others_hit_the_post(short_run):
     assert ours["collisions"] == 0 and ours["asf_min_mm"] > 0.0, ours
     assert unfiltered["collisions"] > 0 and pid["collisions"] > 0
     assert ours["tsf_min_mm"] < 0.0 < ours["tsf_min_outside_mm"]  # the tube gave way near the post only
+
+
+def test_run_help_lists_every_scene_and_an_unknown_scene_is_one_line(capsys):
+    from softsim.cli import main
+
+    with pytest.raises(SystemExit) as done:
+        main(["run", "--help"])
+    assert done.value.code == 0
+    listed = capsys.readouterr().out
+    for scene in ("arm-square", "arm-obstacle", "arm-fatigue"):
+        assert scene in listed
+    with pytest.raises(SystemExit) as done:
+        main(["run", "arm-circle", "--out", "x"])
+    assert done.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "invalid choice: 'arm-circle'" in err[0], err
