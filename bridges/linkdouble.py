@@ -121,6 +121,10 @@ class LinkFaults:
     """Added one-way delay [s]."""
     bytes_per_s: float | None = None
     """Line rate [B/s], serialising each direction's bytes (8N1 serial: baud / 10); None: unlimited."""
+    half_duplex: bool = False
+    """Both directions share one medium at ``bytes_per_s``: a frame waits until the other direction's
+    last frame has passed (a radio such as the APC220 transmits or receives, bridges.md 2). Frames
+    queue; they do not collide."""
     unplug_at_s: float | None = None
     """Time the cable is pulled [s]: from then on nothing passes, in either direction; None: never."""
     replug_at_s: float | None = None
@@ -135,6 +139,8 @@ class LinkFaults:
             raise ConfigError(f"latency_s = {self.latency_s!r} s must be a finite number >= 0")
         if self.bytes_per_s is not None and not self.bytes_per_s > 0:
             raise ConfigError(f"bytes_per_s = {self.bytes_per_s!r} B/s must be > 0")
+        if not isinstance(self.half_duplex, bool):
+            raise ConfigError(f"half_duplex = {self.half_duplex!r} must be True or False")
 
 
 @dataclass
@@ -192,8 +198,12 @@ class _Direction:
                 stats.corrupted += 1
                 stats.bits_flipped += flips
                 corrupted = True
-        start = max(now, self.free_at_s)
         duration = len(data) / faults.bytes_per_s if faults.bytes_per_s else 0.0
+        if faults.half_duplex:
+            start = max(now, link._medium_free_at_s)
+            link._medium_free_at_s = start + duration
+        else:
+            start = max(now, self.free_at_s)
         self.free_at_s = start + duration
         self.queue.append((start + duration + faults.latency_s, data, corrupted))
 
@@ -277,6 +287,7 @@ class LinkDouble:
         self.faults = faults if faults is not None else LinkFaults()
         self.datagram = datagram
         self._unplugged: list[tuple[float, float]] = []
+        self._medium_free_at_s = -math.inf
         if self.faults.unplug_at_s is not None:
             end = math.inf if self.faults.replug_at_s is None else self.faults.replug_at_s
             self._unplugged.append((self.faults.unplug_at_s, end))

@@ -7,6 +7,12 @@ real ports (``/dev/ttyACM0``), ``loop://`` (writes come back), ``socket://host:p
 ``rfc2217://``, ``hwgrep://``; pyserial is imported only when one is opened. ``udp://host:port`` is a
 UDP link (bridges.md 4.3), as the backpack's Wi-Fi board speaks it.
 
+The device end of a serial link (an emulator) opens the same URLs with ``listen=True``: a path (one end
+of a socat pair), ``socket://host:port`` as a TCP server (:class:`TcpServerTransport`: pyserial's
+``socket://`` is the client), or ``pty://``, a new pseudo-terminal whose path a host opens
+(:class:`PtyTransport`). ptys and sockets pass bytes instantly; :class:`PacedTransport` imposes a serial
+line's byte time on them (bridges.md 3.5). Those three live in :mod:`bridges.device_end`.
+
 :func:`open_transport` turns a URL into a transport and reports a URL that cannot be opened as a
 :class:`~bridges.errors.ConfigError` naming the setting, for the one-line errors of the command line.
 """
@@ -24,6 +30,12 @@ from bridges.errors import ConfigError, LinkLost
 
 UDP_SCHEME = "udp"
 """URL scheme of UDP links: ``udp://host:port``."""
+
+SOCKET_SCHEME = "socket"
+"""pyserial's raw TCP URL scheme, ``socket://host:port``; the device end serves it."""
+
+PTY_URL = "pty://"
+"""Device-end URL asking for a new pseudo-terminal (:class:`PtyTransport`)."""
 
 MAX_DATAGRAM_BYTES = 2048
 """Largest datagram read [bytes]; frames are at most 248 bytes (:mod:`bridges.framing`)."""
@@ -299,6 +311,19 @@ def open_transport(url: str, *, listen: bool = False, baudrate: int = 115200, se
         raise ConfigError(f"{setting}: a URL is required, got {url!r}")
     if url.startswith(UDP_SCHEME + ":"):
         return UdpServerTransport(url, setting=setting) if listen else UdpTransport(url, setting=setting)
+    if listen:
+        from bridges.device_end import PtyTransport, TcpServerTransport
+
+        if url == PTY_URL:
+            return PtyTransport(setting=setting)
+        if url.startswith(SOCKET_SCHEME + ":"):
+            return TcpServerTransport(url, setting=setting)
+        if url.startswith("loop:"):
+            raise ConfigError(
+                f"{setting} {url}: a loopback has no far end to serve; use socket://HOST:PORT, {PTY_URL} or a pty path"
+            )
+    elif url == PTY_URL:
+        raise ConfigError(f"{setting} {url}: only a device end creates a pty; open its path (/dev/pts/N) instead")
     return SerialTransport(url, baudrate=baudrate, setting=setting)
 
 

@@ -40,18 +40,15 @@ from bridges.backpack import (
     CHALLENGE_BYTES,
     IDENT_BODY,
     NO_CHANNEL,
-    RHS2116_MAX_CODE,
     STATUS_BODY,
     STATUS_STIMULATING,
-    STIM_TRAIN_BODY,
     Fault,
     MsgType,
-    Polarity,
     Result,
-    StimLimits,
 )
 from bridges.errors import AuthError, ConfigError
 from bridges.framing import PROTOCOL_VERSION, SEQ_MODULUS, Frame, FrameDecoder, encode_frame
+from bridges.stim_limits import RHS2116_MAX_CODE, STIM_TRAIN_BODY, Polarity, StimLimits
 from bridges.transport import Transport
 
 logger = logging.getLogger(__name__)

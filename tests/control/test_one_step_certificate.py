@@ -75,7 +75,7 @@ def test_the_one_step_condition_holds_at_the_calibrated_level():
 
 def test_without_the_margin_the_condition_fails_far_more_often():
     """Not vacuous: pressed against the disc, a filter that trusts the nominal model (eps = 0) fails the
-    condition in more than 1.5 alpha of its periods (measured 22 %; with the calibrated bound 0.3 %: the norm
+    condition in more than 1.5 alpha of its periods (measured 130 of 579; with the calibrated bound 2 of 559: the norm
     bound also covers the error's direction along the boundary, which h does not read)."""
     checked, failed = _closed_loop(0.0, periods=600, seed=1)
     assert failed / checked > 1.5 * ALPHA, (failed, checked)
