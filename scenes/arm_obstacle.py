@@ -138,7 +138,9 @@ class ObstacleTask:
 def summarize(result: dict, task: ObstacleTask) -> dict:
     """arm-square's metrics (:func:`scenes.arm_square.summarize`) plus, per trial and overall: ``asf_min_mm``,
     ``collisions`` (periods with ASF < 0), ``colliding_trials``, and ``tsf_min_outside_mm`` (the TSF's
-    minimum outside the avoidance window)."""
+    minimum outside the avoidance window), ``tsf_recovery_s`` (the longest time, over the window's ends, from
+    the end of the avoidance window until the tip is back in the tube, TSF >= 0; the overall value is the
+    largest over trials; infinity if it never comes back)."""
     out = arm_square.summarize(result, task.square)
     window = task.avoidance_window(result["steps"])
     for name, g in result["groups"].items():
@@ -148,12 +150,26 @@ def summarize(result: dict, task: ObstacleTask) -> dict:
             trial["asf_min_time_s"] = float(np.argmin(asf[w]) * task.control_dt)
             trial["collisions"] = int((asf[w] < 0).sum())
             trial["tsf_min_outside_mm"] = float(tsf[w, ~window].min())
+        recovery = [_recovery_s(tsf[w], window, task.control_dt) for w in range(tsf.shape[0])]
+        for trial, r in zip(out[name]["trials"], recovery, strict=True):
+            trial["tsf_recovery_s"] = r
         overall = out[name]["overall"]
+        overall["tsf_recovery_s"] = max(recovery)
         overall["asf_min_mm"] = float(asf.min())
         overall["collisions"] = int((asf < 0).sum())
         overall["colliding_trials"] = int((asf < 0).any(axis=1).sum())
         overall["tsf_min_outside_mm"] = float(tsf[:, ~window].min())
     return out
+
+
+def _recovery_s(tsf_mm: np.ndarray, window: np.ndarray, dt: float) -> float:
+    """Longest time [s] from an end of the avoidance window until the TSF is >= 0 again (0: already inside)."""
+    ends = np.flatnonzero(window[:-1] & ~window[1:]) + 1
+    longest = 0.0
+    for e in ends:
+        inside = np.flatnonzero(tsf_mm[e:] >= 0.0)
+        longest = max(longest, math.inf if inside.size == 0 else float(inside[0] * dt))
+    return longest
 
 
 TABLE = [
@@ -162,6 +178,7 @@ TABLE = [
     report.Column("coll. trials", "colliding_trials/trials", "d"),
     report.Column("TSF min [mm]", "tsf_min_mm"),
     report.Column("TSF min outside [mm]", "tsf_min_outside_mm"),
+    report.Column("back in tube [s]", "tsf_recovery_s"),
     report.Column(" RMSE [mm]", "tracking_rmse_mm"),
     report.Column("interventions", "interventions", "d"),
     report.Column("step [ms]", "step_ms"),

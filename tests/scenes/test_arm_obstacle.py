@@ -123,3 +123,10 @@ def test_run_help_lists_every_scene_and_an_unknown_scene_is_one_line(capsys):
     assert done.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "invalid choice: 'arm-circle'" in err[0], err
+
+
+def test_the_recovery_time_counts_from_the_window_end_until_the_tip_is_back_in_the_tube():
+    window = np.array([0, 1, 1, 0, 0, 0, 1, 0, 0], dtype=bool)
+    tsf = np.array([5, -2, -3, -1, -0.5, 1, -4, 2, 3], dtype=float)
+    assert ob._recovery_s(tsf, window, 0.02) == pytest.approx(2 * 0.02)  # ends at 3 (back at 5) and 7 (at once)
+    assert ob._recovery_s(np.full(9, -1.0), window, 0.02) == math.inf
