@@ -8,13 +8,17 @@ sequence number, message type), HMAC authentication for links that command an an
 (:mod:`bridges.auth`), and a seeded link double on a simulated clock for tests
 (:mod:`bridges.linkdouble`).
 
-Devices:
+Devices, each with emulated firmware in :mod:`bridges.emulators` that steps the softsim robot behind
+its bytes:
 
-* :mod:`bridges.backpack`: the cockroach's stimulator backpack over UDP, with host-side limits; its
-  emulated firmware, which steps the softsim cockroach behind its bytes, is
-  :mod:`bridges.emulators.backpack`.
-* The tendon arm (stepper motors over USB serial) and the fish (APC220 radio) are not written yet.
+* :mod:`bridges.arm`: the tendon arm's four steppers over USB serial (wire format and limits:
+  :mod:`bridges.arm_protocol`), and the tip's pose from a camera tracker over UDP (:mod:`bridges.pose`).
+* :mod:`bridges.fish`: the fish's gait over an APC220 radio at 9600 baud, within its byte budget
+  (:mod:`bridges.fish_protocol`); the fish's JY901B IMU frames are :mod:`bridges.jy901b`.
+* :mod:`bridges.backpack`: the cockroach's stimulator backpack over UDP, authenticated, with the limits
+  and train encoding of :mod:`bridges.stim_limits`.
 
+The device ends of serial links (a TCP server, a new pty, baud-rate pacing) are :mod:`bridges.device_end`.
 ``import bridges`` imports nothing heavy: pyserial is imported when a serial URL is opened, and Warp only
 when an emulator builds its plant. docs/bridges.md has the wire formats byte by byte.
 """

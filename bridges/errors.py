@@ -37,8 +37,8 @@ class LimitViolation(BridgeError, ValueError):
     """A command value outside a safety limit; the command is refused, never clamped.
 
     Attributes:
-        limit_name: the limit's name, e.g. ``"amplitude"`` or ``"rest"`` (for the backpack, a field of
-            :class:`bridges.backpack.StimLimits` or a name of docs/bridges.md, "Limits").
+        limit_name: the limit's name, e.g. ``"amplitude"``, ``"rest"``, ``"soft_limit_max"`` or
+            ``"link_budget"`` (the names of docs/bridges.md's limit tables).
         value: the offending value, in ``unit``.
         limit: the limit it violates, in ``unit``.
         unit: unit of ``value`` and ``limit`` (e.g. ``"uA"``, ``"s"``).

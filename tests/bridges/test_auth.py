@@ -61,6 +61,10 @@ def test_key_sources_in_order(tmp_path):
 def test_importing_bridges_does_not_import_warp_or_pyserial():
     code = (
         "import sys, bridges, bridges.backpack, bridges.lifecycle, bridges.linkdouble, bridges.emulators.backpack;"
+        "import bridges.stim_limits, bridges.device_end, bridges.jy901b, bridges.pose, bridges.cli;"
+        "import bridges.arm, bridges.arm_protocol, bridges.emulators.arm, bridges.emulators.stepper;"
+        "import bridges.fish, bridges.fish_protocol, bridges.emulators.fish;"
+        "bridges.arm.ArmConfig(), bridges.fish.FishConfig();"
         "print(sorted(m for m in ('warp', 'serial', 'torch', 'softsim.cockroach') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -1,7 +1,8 @@
-"""``softsim bridge`` as a user meets it: check and emulate over real UDP on localhost; bad input (a
-missing key file, a URL that cannot be opened, an address in use, a bad number) gives one line naming
-the setting and exit code 2; no answer gives one line and exit code 1; Ctrl-C stops the emulator with
-one line and exit code 130."""
+"""``softsim bridge`` as a user meets it: check and emulate the backpack over real UDP on localhost, the
+arm over a TCP socket and the fish over a pty; bad input (a missing key file, a URL that cannot be
+opened, an address in use, a busy port, a wrong baud rate, an option the device does not take, a bad
+number) gives one line naming the setting and exit code 2; no answer gives one line and exit code 1;
+Ctrl-C stops the emulator with one line and exit code 130."""
 
 from __future__ import annotations
 
@@ -173,3 +174,133 @@ def test_ctrl_c_stops_the_emulator_with_one_line(key_file):
             process.kill()
     assert process.returncode == INTERRUPTED
     assert err == "softsim bridge: interrupted; emulator stopped after 0 messages and 0 trains; stimulation off\n"
+
+
+def _free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_until_bound(port: int, kind=socket.SOCK_STREAM) -> None:
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        with socket.socket(socket.AF_INET, kind) as probe:
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError:
+                return
+        time.sleep(0.01)
+    raise AssertionError(f"nothing bound port {port}")
+
+
+def test_check_and_emulate_the_arm_over_a_socket(capsys):
+    """The arm emulator serves socket://; check identifies it, exchanges heartbeats and moves nothing."""
+    port = _free_tcp_port()
+    url = f"socket://127.0.0.1:{port}"
+    codes = {}
+    emulator = threading.Thread(
+        target=lambda: codes.setdefault(
+            "emulate", main(["bridge", "emulate", "arm", "--url", url, "--no-plant", "--seconds", "2.5", "--seed", "1"])
+        )
+    )
+    emulator.start()
+    _wait_until_bound(port)
+    code = main(["bridge", "check", "arm", "--url", url, "--seconds", "0.4"])
+    emulator.join(timeout=15)
+    out = capsys.readouterr().out
+    assert code == 0 and codes == {"emulate": 0}
+    assert f"softsim bridge emulate arm: serving on {url} (device 0xA4E00001" in out
+    assert "device 0xA4E00001, firmware 1.0, 4 motors, 200 steps/rev x 16, capstan 10000 um" in out
+    assert "homed: False, armed: False, moving: False" in out and "rejected: none" in out
+    assert "HELLO hello" in out and "DISARM accepted" in out and "CONFIG accepted" in out
+
+
+def test_check_and_emulate_the_fish_over_a_pty():
+    """The fish emulator creates a pty and prints its path; check opens that path at 9600 baud."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "softsim.cli", "bridge", "emulate", "fish", "--url", "pty://", "--no-plant"]
+        + ["--seconds", "60", "--seed", "2"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        first = process.stdout.readline()
+        assert first.startswith("softsim bridge emulate fish: serving on /dev/"), first
+        assert "paced at 9600 baud, half duplex" in first
+        path = first.split("serving on ")[1].split(" ")[0]
+        check = subprocess.run(
+            [sys.executable, "-m", "softsim.cli", "bridge", "check", "fish", "--url", path, "--seconds", "1"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        os.killpg(process.pid, signal.SIGINT)  # Ctrl-C
+        _out, err = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert check.returncode == 0, check.stderr
+    out = check.stdout
+    assert f"fish at {path}: device 0xF15E0001, firmware 1.0, amplitude <= 30 deg, 0.5-3 Hz" in out
+    assert "yaw +0.00 deg, watchdog: False, tail not armed by the check" in out
+    assert "link budget of a 10 Hz gait stream: 41.7%" in out and "rejected: none" in out
+    assert process.returncode == INTERRUPTED
+    assert err.startswith("softsim bridge: interrupted; emulator stopped after ") and err.endswith("tail neutral\n")
+
+
+@pytest.mark.parametrize(
+    ("argv", "names"),
+    [
+        (["check", "arm", "--url", "/dev/no-such-port"], ("--url /dev/no-such-port", "No such file")),
+        (["check", "fish", "--url", "/dev/no-such-port"], ("--url /dev/no-such-port", "No such file")),
+        (["check", "fish", "--url", "/dev/ttyUSB9", "--baud", "12345"], ("--baud 12345", "APC220")),
+        (["check", "fish", "--url", "/dev/ttyUSB9", "--baud", "4800"], ("--baud 4800", "link_budget")),
+        (["emulate", "fish", "--url", "pty://", "--baud", "2400"], ("--baud 2400", "link_budget")),
+        (["check", "arm", "--url", "/dev/ttyACM9", "--baud", "12345"], ("--baud 12345", "standard serial rate")),
+        (["emulate", "arm", "--url", "loop://", "--no-plant"], ("--url loop://", "no far end")),
+        (["emulate", "fish", "--url", "socket://127.0.0.1", "--no-plant"], ("--url", "socket://HOST:PORT")),
+        (["check", "arm", "--url", "pty://"], ("--url pty://", "/dev/pts/N")),
+        (["check", "arm", "--url", "/dev/ttyACM9", "--key-file", "k"], ("--key-file", "backpack only")),
+        (["check", "backpack", "--url", "udp://127.0.0.1:9", "--baud", "9600"], ("--baud", "not an option")),
+        (["emulate", "arm", "--url", "pty://", "--no-plant", "--pose-url", "udp://127.0.0.1:9"], ("--pose-url",)),
+        (["check", "fish", "--url", "/dev/ttyUSB9", "--seconds", "0"], ("--seconds",)),
+    ],
+)
+def test_bad_serial_settings_give_one_line_naming_the_setting(capsys, argv, names):
+    assert main(["bridge", *argv]) == 2
+    _one_line_error(capsys, *names)
+
+
+@pytest.mark.parametrize("device", ["arm", "fish"])
+def test_a_busy_port_is_refused_by_name(capsys, device):
+    import pty
+
+    from bridges.transport import open_transport
+
+    master, slave = pty.openpty()
+    name = os.ttyname(slave)
+    first = open_transport(name)  # another program holds the port (exclusive lock)
+    try:
+        assert main(["bridge", "check", device, "--url", name]) == 2
+        _one_line_error(capsys, f"--url {name}", "busy")
+    finally:
+        first.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_an_arm_emulator_on_a_socket_in_use_is_refused(capsys):
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        url = f"socket://127.0.0.1:{taken.getsockname()[1]}"
+        assert main(["bridge", "emulate", "arm", "--url", url, "--no-plant"]) == 2
+    _one_line_error(capsys, url, "address already in use")
+
+
+def test_a_loopback_is_recognised_when_nothing_answers(capsys):
+    assert main(["bridge", "check", "arm", "--url", "loop://"]) == 1
+    _one_line_error(capsys, "no IDENT answer within 1.0 s", "a loopback?")
