@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -48,11 +47,10 @@ from bridges.arm_protocol import (
     encode_targets,
     result_name,
 )
-from bridges.errors import ConfigError, DeviceFault, LifecycleError, LinkLost
-from bridges.framing import Frame
-from bridges.lifecycle import Bridge, LifecycleState, LinkConfig, TransportSource
+from bridges.device_bridge import ArmedDeviceBridge
+from bridges.errors import ConfigError, DeviceFault, LinkLost
+from bridges.lifecycle import LinkConfig, TransportSource
 from bridges.pose import PoseSource
-from bridges.transport import open_transport
 
 DEFAULT_BAUDRATE = 115200
 """Line rate of the USB serial link [bit/s] (bridges.md 3.2: 23-byte frames take 2.4 ms at 115200)."""
@@ -106,7 +104,7 @@ class ArmConfig:
                 raise ConfigError(f"{name} = {v!r} must be an integer >= 1")
 
 
-class ArmBridge(Bridge):
+class ArmBridge(ArmedDeviceBridge):
     """Host bridge of the stepper arm.
 
     Command interfaces (``write``): ``capstan_<k>/position`` [rad] for k = 0..3 (absolute; a capstan not
@@ -134,6 +132,10 @@ class ArmBridge(Bridge):
     """
 
     device_name = "arm"
+    msg_types = MsgType
+    answer_type = MsgType.STATE
+    answer_size = STATE_BYTES
+    ident_size = IDENT_BODY.size
 
     def __init__(
         self,
@@ -144,27 +146,14 @@ class ArmBridge(Bridge):
         clock: Callable[[], float] = time.monotonic,
         name: str | None = None,
     ):
-        self.config = config if config is not None else ArmConfig()
-        if isinstance(transport, str):
-            url, baudrate = transport, self.config.baudrate
-            name = name if name is not None else f"arm at {url}"
-            transport = lambda: open_transport(url, baudrate=baudrate)  # noqa: E731 - the bridge owns it
-        super().__init__(transport, link=self.config.link, clock=clock, name=name)
+        super().__init__(transport, config=config if config is not None else ArmConfig(), clock=clock, name=name)
         self.geometry = self.config.geometry
         self.pose = pose
         self.identity: ArmIdentity | None = None
         """The device's identity from the last handshake."""
-        self.last_rejection: tuple[str, str] | None = None
-        """(message name, reason) of the device's last refusal."""
-        self._boot_id: int | None = None
-        self._hello_seq: int | None = None
         self._flags = 0
         self._motors: tuple = ()
-        self._answers: OrderedDict[int, int] = OrderedDict()
-        self._sent_types: OrderedDict[int, int] = OrderedDict()
         self._targets: Targets | None = None
-        self._armed = False
-        self._reconfigure = False
 
     # ---- interfaces ------------------------------------------------------------------------------------
     def state_interfaces(self) -> tuple[str, ...]:
@@ -219,31 +208,12 @@ class ArmBridge(Bridge):
         accel = lim.max_accel_usteps_s2 / g.usteps_per_rad if accel_rad_s2 is None else accel_rad_s2
         return encode_targets(angles_rad, speed, accel, lim, g)
 
-    def probe(self, seconds: float, *, period_s: float = 0.001, sleep: Callable[[float], None] = time.sleep) -> dict:
-        """INACTIVE only: exchange heartbeats for ``seconds`` without arming or moving anything (for
-        ``softsim bridge check``); return the state interfaces.
-
-        Raises:
-            LifecycleError: unless INACTIVE.
-            LinkLost: if no valid frame comes for the link timeout.
-        """
-        if self.state is not LifecycleState.INACTIVE:
-            raise LifecycleError(f"{self.name}: probe needs the INACTIVE state, not {self.state.value}")
-        end = self.clock() + seconds
-        while self.clock() < end:
-            self._heartbeat_if_due()
-            self.poll(0.0)
-            if self.link_age_s() > self.link_config.link_timeout_s:
-                raise LinkLost(f"{self.name}: no valid frame from the device for {self.link_age_s():.3f} s")
-            sleep(period_s)
-        return self._snapshot()
-
     # ---- lifecycle hooks -------------------------------------------------------------------------------
     def on_configure(self) -> None:
         self._boot_id = None
         self._armed = False
         self._targets = None
-        self._reconfigure = False
+        self._resync = False
         self._session()
 
     def on_activate(self) -> None:
@@ -257,60 +227,29 @@ class ArmBridge(Bridge):
         if not self._wait(lambda: not self._moving(), timeout):
             raise LinkLost(f"{self.name}: the motors did not report a stop within {timeout} s")
 
-    def on_cleanup(self) -> None:
-        self._boot_id = None
-
-    def on_error(self, error: BaseException) -> None:
-        self._armed = False
-        if self._boot_id is None:
-            return
-        for _ in range(self.config.disarm_attempts):
-            self.send_frame(MsgType.DISARM, expects_echo=False)
-
     # ---- the link --------------------------------------------------------------------------------------
-    def send_frame(self, msg_type: int, payload: bytes = b"", *, expects_echo: bool = True) -> int:
-        seq = super().send_frame(msg_type, payload, expects_echo=expects_echo)
-        self._sent_types[seq] = msg_type
-        while len(self._sent_types) > self.link_config.echo_window:
-            self._sent_types.popitem(last=False)
-        return seq
-
     def heartbeat_frame(self) -> tuple[int, bytes]:
         if self._armed and self._targets is not None:
             return MsgType.SET_TARGETS, self._targets.body()
         return MsgType.HEARTBEAT, b""
 
-    def on_frame(self, frame: Frame) -> str | None:
-        if frame.msg_type < 0x80:
-            return "host_type"  # our own frame: the link loops back
-        if frame.msg_type == MsgType.IDENT:
-            return self._on_ident(frame.payload)
-        if frame.msg_type != MsgType.STATE:
-            return "unknown_type"
-        if len(frame.payload) != STATE_BYTES:
-            return "malformed"
-        if self._boot_id is None:
-            return "no_session"
-        echo_seq, echo_type, result, flags, boot_id, _uptime = STATE_HEAD.unpack_from(frame.payload)
+    def on_answer(self, payload: bytes) -> str | None:
+        echo_seq, echo_type, result, flags, boot_id, _uptime = STATE_HEAD.unpack_from(payload)
         motors = tuple(
-            STATE_MOTOR.unpack_from(frame.payload, STATE_HEAD.size + k * STATE_MOTOR.size) for k in range(MOTOR_COUNT)
+            STATE_MOTOR.unpack_from(payload, STATE_HEAD.size + k * STATE_MOTOR.size) for k in range(MOTOR_COUNT)
         )
         self._flags, self._motors = flags, motors
-        self.stats.note_echo(echo_seq, self.clock())
-        if boot_id != self._boot_id:
-            self.stats.device_reboots += 1
-            self._boot_id = boot_id
-            self._armed = False
-            self._reconfigure = True
+        if not self._note_answer(echo_seq, result, boot_id):
             return None
-        self._answers[echo_seq] = result
-        while len(self._answers) > 64:
-            self._answers.popitem(last=False)
         if result != Result.ACCEPTED:
-            self.last_rejection = (_type_name(echo_type), result_name(result))
+            self.last_rejection = (self._type_name(echo_type), result_name(result))
         if self._armed:
             self._check_motion(flags, motors)
         return None
+
+    def unpack_ident(self, payload: bytes) -> tuple[ArmIdentity, int, int]:
+        ident = ArmIdentity.unpack(payload)
+        return ident, ident.echo_seq, ident.boot_id
 
     def on_read(self) -> dict[str, object]:
         self._ensure_session()
@@ -385,8 +324,8 @@ class ArmBridge(Bridge):
             raise DeviceFault(f"{self.name}: the device reports a fault; activate again to re-home")
 
     def _ensure_session(self) -> None:
-        if self._reconfigure:
-            self._reconfigure = False
+        if self._resync:
+            self._resync = False
             targets = self._targets
             self._session()
             self._home_and_arm()
@@ -394,18 +333,7 @@ class ArmBridge(Bridge):
 
     def _session(self) -> None:
         """HELLO -> IDENT, then DISARM and CONFIG."""
-        link = self.link_config
-        self._boot_id = None
-        self.identity = None
-        deadline = self.clock() + link.handshake_timeout_s
-        while self.identity is None:
-            self._hello_seq = self.send_frame(MsgType.HELLO)
-            wait = min(link.heartbeat_period_s, deadline - self.clock())
-            if not self.wait_until(lambda: self.identity is not None, wait) and self.clock() >= deadline:
-                hint = ""
-                if self.stats.message_rejected["host_type"]:
-                    hint = " (the link echoes the host's own frames: a loopback?)"
-                raise LinkLost(f"{self.name}: no IDENT answer within {link.handshake_timeout_s} s{hint}")
+        self._hello()
         self.identity.check(self.geometry, self.config.limits, self.name)
         self._request(MsgType.DISARM)
         result = self._request(MsgType.CONFIG, self.config.limits.body())
@@ -429,33 +357,6 @@ class ArmBridge(Bridge):
             raise DeviceFault(f"{self.name}: the device refused ARM: {result_name(result)}")
         self._armed = True
 
-    def _on_ident(self, payload: bytes) -> str | None:
-        if len(payload) != IDENT_BODY.size:
-            return "malformed"
-        ident = ArmIdentity.unpack(payload)
-        if self._hello_seq is None or ident.echo_seq != self._hello_seq or self.identity is not None:
-            return "unexpected_ident"
-        self.identity = ident
-        self._boot_id = ident.boot_id
-        self.stats.note_echo(ident.echo_seq, self.clock())
-        return None
-
-    def _request(self, msg_type: MsgType, body: bytes = b"") -> int:
-        """Send an idempotent request, resent every heartbeat period until its STATE comes; its result."""
-        link = self.link_config
-        deadline = self.clock() + link.handshake_timeout_s
-        sent: list[int] = []
-
-        def answered() -> bool:
-            return any(seq in self._answers for seq in sent)
-
-        while True:
-            sent.append(self.send_frame(msg_type, body))
-            if self.wait_until(answered, min(link.heartbeat_period_s, deadline - self.clock())):
-                return next(self._answers[seq] for seq in sent if seq in self._answers)
-            if self.clock() >= deadline:
-                raise LinkLost(f"{self.name}: no answer to {msg_type.name} within {link.handshake_timeout_s} s")
-
     def _wait(self, predicate: Callable[[], object], timeout_s: float) -> bool:
         """Poll with heartbeats until ``predicate()`` holds or ``timeout_s`` has passed."""
         deadline = self.clock() + timeout_s
@@ -466,16 +367,3 @@ class ArmBridge(Bridge):
             self._heartbeat_if_due()
             self.poll(min(remaining, self.link_config.heartbeat_period_s))
         return True
-
-    def _heartbeat_if_due(self) -> None:
-        last = self.stats.last_sent_s
-        if last is None or self.clock() - last >= self.link_config.heartbeat_period_s - 1e-9:
-            self.send_frame(MsgType.HEARTBEAT)
-            self.stats.heartbeats_sent += 1
-
-
-def _type_name(code: int) -> str:
-    try:
-        return MsgType(code).name
-    except ValueError:
-        return f"type 0x{code:02X}"

@@ -31,6 +31,7 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Callable
 
 from bridges.errors import BridgeError, ConfigError, LimitViolation
 
@@ -129,6 +130,35 @@ def _link_failure(err: BridgeError) -> int:
     return LINK_FAILURE
 
 
+def _check_session(bridge, exchange: Callable[[], dict[str, object]]) -> dict[str, object] | None:
+    """Configure ``bridge``, print its identity and run ``exchange`` (its state at the end); shut the bridge
+    down either way.
+
+    Returns:
+        The state interfaces, or None after a link failure (its message printed).
+
+    Raises:
+        ValueError: as the bridge raised it (a bad option, not a link failure).
+    """
+    try:
+        bridge.configure()
+        print(f"{bridge.name}: {bridge.identity.describe()}")
+        return exchange()
+    except ValueError:
+        raise
+    except BridgeError as err:
+        _link_failure(err)
+        return None
+    finally:
+        bridge.shutdown()
+
+
+def _print_link_summary(bridge) -> None:
+    """The link statistics, indented, one line each."""
+    for line in bridge.stats.summary(bridge.clock()).splitlines():
+        print(f"  {line}")
+
+
 def _check_arm(args: argparse.Namespace) -> int:
     from bridges.arm import ArmBridge, ArmConfig
     from bridges.pose import PoseSource
@@ -137,16 +167,9 @@ def _check_arm(args: argparse.Namespace) -> int:
     pose = PoseSource(args.pose_url) if args.pose_url else None
     try:
         bridge = ArmBridge(args.url, config=ArmConfig(baudrate=args.baud), pose=pose)
-        try:
-            bridge.configure()
-            print(f"{bridge.name}: {bridge.identity.describe()}")
-            state = bridge.probe(seconds)
-        except ValueError:
-            raise
-        except BridgeError as err:
-            return _link_failure(err)
-        finally:
-            bridge.shutdown()
+        state = _check_session(bridge, lambda: bridge.probe(seconds))
+        if state is None:
+            return LINK_FAILURE
         angles = ", ".join(f"{state[f'capstan_{k}/position']:+.4f}" for k in range(4))
         print(f"  homed: {state['arm/homed']}, armed: {state['arm/armed']}, moving: {state['arm/moving']}")
         print(f"  capstan angles [rad]: {angles} (disarmed by the check, nothing moved)")
@@ -154,8 +177,7 @@ def _check_arm(args: argparse.Namespace) -> int:
             tip = pose.latest
             where = "none received" if tip is None else "(" + ", ".join(f"{v:+.4f}" for v in tip.position) + ") m"
             print(f"  tip pose: {where}; {pose.accepted} poses, refused: {dict(pose.rejected) or 'none'}")
-        for line in bridge.stats.summary(bridge.clock()).splitlines():
-            print(f"  {line}")
+        _print_link_summary(bridge)
         return 0
     finally:
         if pose is not None:
@@ -167,22 +189,14 @@ def _check_fish(args: argparse.Namespace) -> int:
 
     seconds = _seconds("--seconds", args.seconds)
     bridge = FishBridge(args.url, config=FishConfig(baudrate=args.baud))
-    try:
-        bridge.configure()
-        print(f"{bridge.name}: {bridge.identity.describe()}")
-        state = bridge.probe(seconds)
-    except ValueError:
-        raise
-    except BridgeError as err:
-        return _link_failure(err)
-    finally:
-        bridge.shutdown()
+    state = _check_session(bridge, lambda: bridge.probe(seconds))
+    if state is None:
+        return LINK_FAILURE
     yaw = state["imu/yaw"]
     imu = "no IMU frame" if yaw is None or state["imu/stale"] else f"yaw {math.degrees(yaw):+.2f} deg"
     print(f"  {imu}, watchdog: {state['device/watchdog']}, tail not armed by the check")
     print(f"  link budget of a {bridge.config.gait_rate_hz:g} Hz gait stream: {state['link/budget']:.1%}")
-    for line in bridge.stats.summary(bridge.clock()).splitlines():
-        print(f"  {line}")
+    _print_link_summary(bridge)
     return 0
 
 
@@ -284,9 +298,8 @@ def _check_backpack(args: argparse.Namespace) -> int:
     seconds = _seconds("--seconds", args.seconds)
     key = load_backpack_key(key_file=args.key_file)
     bridge = BackpackBridge(args.url, key)
-    try:
-        bridge.configure()
-        print(f"{bridge.name}: {bridge.identity.describe()}")
+
+    def exchange() -> dict[str, object]:
         bridge.activate()
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -294,15 +307,13 @@ def _check_backpack(args: argparse.Namespace) -> int:
             time.sleep(POLL_PERIOD_S)
         state = bridge.read()
         bridge.deactivate()
-    except ValueError:
-        raise
-    except BridgeError as err:
-        return _link_failure(err)
-    finally:
-        bridge.shutdown()
+        return state
+
+    state = _check_session(bridge, exchange)
+    if state is None:
+        return LINK_FAILURE
     print(f"  stimulating: {state['stim/active']}, fault: {state['device/fault']}")
-    for line in bridge.stats.summary(bridge.clock()).splitlines():
-        print(f"  {line}")
+    _print_link_summary(bridge)
     return 0
 
 

@@ -19,10 +19,9 @@ import socket
 import time
 from collections import deque
 from collections.abc import Callable
-from urllib.parse import urlsplit
 
 from bridges.errors import ConfigError, LinkLost
-from bridges.transport import PTY_URL, SOCKET_SCHEME, Transport, _one_line
+from bridges.transport import PTY_URL, SOCKET_SCHEME, Transport, _one_line, _split_host_port
 
 STREAM_READ_BYTES = 4096
 """Most bytes one stream read returns."""
@@ -34,14 +33,7 @@ def parse_socket_url(url: str, *, setting: str = "--url") -> tuple[str, int]:
     Raises:
         ConfigError: if the URL is not of that form or the port is outside 0..65535.
     """
-    try:
-        parts = urlsplit(url)
-        port = parts.port
-    except ValueError as err:
-        raise ConfigError(f"{setting} {url}: {_one_line(err)}; expected socket://HOST:PORT") from None
-    if parts.scheme != SOCKET_SCHEME or not parts.hostname or port is None or parts.path not in ("", "/"):
-        raise ConfigError(f"{setting} {url}: expected socket://HOST:PORT")
-    return parts.hostname, port
+    return _split_host_port(url, SOCKET_SCHEME, setting)
 
 
 class TcpServerTransport:

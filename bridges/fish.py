@@ -23,11 +23,11 @@ from __future__ import annotations
 
 import math
 import time
-from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-from bridges.errors import ConfigError, LifecycleError, LinkLost
+from bridges.device_bridge import ArmedDeviceBridge
+from bridges.errors import ConfigError, LinkLost
 from bridges.fish_protocol import (
     ANGLE_LSB_RAD,
     APC220_UART_RATES,
@@ -47,9 +47,7 @@ from bridges.fish_protocol import (
     link_budget,
     result_name,
 )
-from bridges.framing import Frame
-from bridges.lifecycle import Bridge, LifecycleState, LinkConfig, TransportSource
-from bridges.transport import open_transport
+from bridges.lifecycle import LinkConfig, TransportSource
 
 
 def _default_link() -> LinkConfig:
@@ -125,7 +123,7 @@ class FishIdentity:
         )
 
 
-class FishBridge(Bridge):
+class FishBridge(ArmedDeviceBridge):
     """Host bridge of the fish.
 
     Command interfaces (``write``): ``tail/amplitude`` [rad], ``tail/frequency`` [Hz], ``tail/bias``
@@ -149,6 +147,10 @@ class FishBridge(Bridge):
     """
 
     device_name = "fish"
+    msg_types = MsgType
+    answer_type = MsgType.TELEMETRY
+    answer_size = TELEMETRY_BODY.size
+    ident_size = IDENT_BODY.size
 
     def __init__(
         self,
@@ -158,27 +160,14 @@ class FishBridge(Bridge):
         clock: Callable[[], float] = time.monotonic,
         name: str | None = None,
     ):
-        self.config = config if config is not None else FishConfig()
-        if isinstance(transport, str):
-            url, baudrate = transport, self.config.baudrate
-            name = name if name is not None else f"fish at {url}"
-            transport = lambda: open_transport(url, baudrate=baudrate)  # noqa: E731 - the bridge owns it
-        super().__init__(transport, link=self.config.link, clock=clock, name=name)
+        super().__init__(transport, config=config if config is not None else FishConfig(), clock=clock, name=name)
         self.identity: FishIdentity | None = None
         """The device's identity from the last handshake."""
-        self.last_rejection: tuple[str, str] | None = None
-        """(message name, reason) of the device's last refusal."""
         self.watchdog_trips = 0
         """Times the device reported that its watchdog zeroed the gait."""
-        self._boot_id: int | None = None
-        self._hello_seq: int | None = None
         self._telemetry: tuple | None = None
-        self._answers: OrderedDict[int, int] = OrderedDict()
-        self._sent_types: OrderedDict[int, int] = OrderedDict()
         self._gait: Gait | None = None
         self._pending = False
-        self._armed = False
-        self._rehandshake = False
         self._watchdog_seen = False
 
     # ---- interfaces ------------------------------------------------------------------------------------
@@ -227,28 +216,6 @@ class FishBridge(Bridge):
         """
         return encode_gait(amplitude_rad, frequency_hz, bias_rad, self.config.limits)
 
-    def probe(self, seconds: float, *, period_s: float = 0.001, sleep: Callable[[float], None] = time.sleep) -> dict:
-        """INACTIVE only: exchange heartbeats for ``seconds`` without arming the tail (``softsim bridge
-        check``); return the state interfaces.
-
-        Raises:
-            LifecycleError: unless INACTIVE.
-            LinkLost: if no valid frame comes for the link timeout.
-        """
-        if self.state is not LifecycleState.INACTIVE:
-            raise LifecycleError(f"{self.name}: probe needs the INACTIVE state, not {self.state.value}")
-        end = self.clock() + seconds
-        while self.clock() < end:
-            last = self.stats.last_sent_s
-            if last is None or self.clock() - last >= self.link_config.heartbeat_period_s - 1e-9:
-                self.send_frame(MsgType.HEARTBEAT)
-                self.stats.heartbeats_sent += 1
-            self.poll(0.0)
-            if self.link_age_s() > self.link_config.link_timeout_s:
-                raise LinkLost(f"{self.name}: no valid frame from the device for {self.link_age_s():.3f} s")
-            sleep(period_s)
-        return self._snapshot()
-
     # ---- lifecycle hooks -------------------------------------------------------------------------------
     def on_configure(self) -> None:
         self._armed = False
@@ -266,65 +233,34 @@ class FishBridge(Bridge):
         if result != Result.ACCEPTED:
             raise LinkLost(f"{self.name}: DISARM refused: {result_name(result)}")
 
-    def on_cleanup(self) -> None:
-        self._boot_id = None
-
-    def on_error(self, error: BaseException) -> None:
-        self._armed = False
-        if self._boot_id is None:
-            return
-        for _ in range(self.config.disarm_attempts):
-            self.send_frame(MsgType.DISARM, expects_echo=False)
-
     # ---- the link --------------------------------------------------------------------------------------
-    def send_frame(self, msg_type: int, payload: bytes = b"", *, expects_echo: bool = True) -> int:
-        seq = super().send_frame(msg_type, payload, expects_echo=expects_echo)
-        self._sent_types[seq] = msg_type
-        while len(self._sent_types) > self.link_config.echo_window:
-            self._sent_types.popitem(last=False)
-        return seq
-
     def heartbeat_frame(self) -> tuple[int, bytes]:
         if self._armed and self._gait is not None:
             self._pending = False
             return MsgType.SET_GAIT, self._gait.body()
         return MsgType.HEARTBEAT, b""
 
-    def on_frame(self, frame: Frame) -> str | None:
-        if frame.msg_type < 0x80:
-            return "host_type"  # our own frame: the link loops back
-        if frame.msg_type == MsgType.IDENT:
-            return self._on_ident(frame.payload)
-        if frame.msg_type != MsgType.TELEMETRY:
-            return "unknown_type"
-        if len(frame.payload) != TELEMETRY_BODY.size:
-            return "malformed"
-        if self._boot_id is None:
-            return "no_session"
-        telemetry = TELEMETRY_BODY.unpack(frame.payload)
+    def on_answer(self, payload: bytes) -> str | None:
+        telemetry = TELEMETRY_BODY.unpack(payload)
         echo_seq, result, flags, boot_id = telemetry[:4]
         self._telemetry = telemetry
-        self.stats.note_echo(echo_seq, self.clock())
-        if boot_id != self._boot_id:
-            self.stats.device_reboots += 1
-            self._boot_id = boot_id
-            self._armed = False
-            self._rehandshake = True
+        if not self._note_answer(echo_seq, result, boot_id):
             return None
-        self._answers[echo_seq] = result
-        while len(self._answers) > 64:
-            self._answers.popitem(last=False)
         echo_type = self._sent_types.get(echo_seq)
         if result != Result.ACCEPTED:
-            self.last_rejection = (_type_name(echo_type), result_name(result))
+            self.last_rejection = (self._type_name(echo_type), result_name(result))
             if result == Result.NOT_ARMED and self._armed:
                 self._armed = False
-                self._rehandshake = True
+                self._resync = True
         watchdog = bool(flags & FLAG_WATCHDOG)
         if watchdog and not self._watchdog_seen:
             self.watchdog_trips += 1
         self._watchdog_seen = watchdog
         return None
+
+    def unpack_ident(self, payload: bytes) -> tuple[FishIdentity, int, int]:
+        echo_seq, dev, major, minor, boot, a, f0, f1, b, watchdog_ms = IDENT_BODY.unpack(payload)
+        return FishIdentity(dev, (major, minor), boot, (a, f0, f1, b), watchdog_ms), echo_seq, boot
 
     def on_read(self) -> dict[str, object]:
         self._ensure_session()
@@ -383,26 +319,16 @@ class FishBridge(Bridge):
         }
 
     def _ensure_session(self) -> None:
-        if self._rehandshake:
-            self._rehandshake = False
+        if self._resync:
+            self._resync = False
             gait = self._gait
             self._handshake()
             self._arm()
             self._gait, self._pending = gait, gait is not None  # the latest gait stands
 
     def _handshake(self) -> None:
-        link = self.link_config
-        self._boot_id = None
-        self.identity = None
-        deadline = self.clock() + link.handshake_timeout_s
-        while self.identity is None:
-            self._hello_seq = self.send_frame(MsgType.HELLO)
-            wait = min(link.heartbeat_period_s, deadline - self.clock())
-            if not self.wait_until(lambda: self.identity is not None, wait) and self.clock() >= deadline:
-                hint = ""
-                if self.stats.message_rejected["host_type"]:
-                    hint = " (the link echoes the host's own frames: a loopback?)"
-                raise LinkLost(f"{self.name}: no IDENT answer within {link.handshake_timeout_s} s{hint}")
+        """HELLO -> IDENT, then the device's limits checked against the host's."""
+        self._hello()
         a, f0, f1, b = self.config.limits.wire
         da, df0, df1, db = self.identity.limits_wire
         if a > da or f0 < df0 or f1 > df1 or b > db:
@@ -416,39 +342,3 @@ class FishBridge(Bridge):
         if result != Result.ACCEPTED:
             raise LinkLost(f"{self.name}: ARM refused: {result_name(result)}")
         self._armed = True
-
-    def _on_ident(self, payload: bytes) -> str | None:
-        if len(payload) != IDENT_BODY.size:
-            return "malformed"
-        echo_seq, dev, major, minor, boot, a, f0, f1, b, watchdog_ms = IDENT_BODY.unpack(payload)
-        if self._hello_seq is None or echo_seq != self._hello_seq or self.identity is not None:
-            return "unexpected_ident"
-        self.identity = FishIdentity(dev, (major, minor), boot, (a, f0, f1, b), watchdog_ms)
-        self._boot_id = boot
-        self.stats.note_echo(echo_seq, self.clock())
-        return None
-
-    def _request(self, msg_type: MsgType) -> int:
-        """Send an idempotent request, resent every heartbeat period until its TELEMETRY comes; its result."""
-        link = self.link_config
-        deadline = self.clock() + link.handshake_timeout_s
-        sent: list[int] = []
-
-        def answered() -> bool:
-            return any(seq in self._answers for seq in sent)
-
-        while True:
-            sent.append(self.send_frame(msg_type))
-            if self.wait_until(answered, min(link.heartbeat_period_s, deadline - self.clock())):
-                return next(self._answers[seq] for seq in sent if seq in self._answers)
-            if self.clock() >= deadline:
-                raise LinkLost(f"{self.name}: no answer to {msg_type.name} within {link.handshake_timeout_s} s")
-
-
-def _type_name(code: int | None) -> str:
-    if code is None:
-        return "unknown frame"
-    try:
-        return MsgType(code).name
-    except ValueError:
-        return f"type 0x{code:02X}"

@@ -145,15 +145,25 @@ def parse_udp_url(url: str, *, setting: str = "--url", allow_any_port: bool = Fa
     Raises:
         ConfigError: if the URL is not of that form or the port is not in 1..65535.
     """
+    host, port = _split_host_port(url, UDP_SCHEME, setting)
+    if not (0 if allow_any_port else 1) <= port <= 65535:
+        raise ConfigError(f"{setting} {url}: port {port} is outside 1..65535")
+    return host, port
+
+
+def _split_host_port(url: str, scheme: str, setting: str) -> tuple[str, int]:
+    """Host and port of ``<scheme>://host:port``.
+
+    Raises:
+        ConfigError: if the URL is not of that form (a port outside 0..65535 included).
+    """
     try:
         parts = urlsplit(url)
         port = parts.port
     except ValueError as err:
-        raise ConfigError(f"{setting} {url}: {_one_line(err)}; expected udp://HOST:PORT") from None
-    if parts.scheme != UDP_SCHEME or not parts.hostname or port is None or parts.path not in ("", "/"):
-        raise ConfigError(f"{setting} {url}: expected udp://HOST:PORT")
-    if not (0 if allow_any_port else 1) <= port <= 65535:
-        raise ConfigError(f"{setting} {url}: port {port} is outside 1..65535")
+        raise ConfigError(f"{setting} {url}: {_one_line(err)}; expected {scheme}://HOST:PORT") from None
+    if parts.scheme != scheme or not parts.hostname or port is None or parts.path not in ("", "/"):
+        raise ConfigError(f"{setting} {url}: expected {scheme}://HOST:PORT")
     return parts.hostname, port
 
 

@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import logging
 import math
-import random
-import secrets
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -54,10 +52,11 @@ from bridges.arm_protocol import (
     MsgType,
     Result,
 )
-from bridges.emulators.records import CommandRecord, EventRecord
+from bridges.emulators.base import EmulatedFirmware
+from bridges.emulators.records import CommandRecord, EventRecord  # noqa: F401 - importable here
 from bridges.emulators.stepper import StepperAxis
 from bridges.errors import ConfigError
-from bridges.framing import SEQ_MODULUS, Frame, FrameDecoder, encode_frame
+from bridges.framing import Frame, FrameDecoder
 from bridges.pose import encode_pose
 from bridges.transport import Transport
 
@@ -148,7 +147,7 @@ def make_arm_plant(*, seed: int = 0, control_dt: float = 0.02, config=None, came
     return plant
 
 
-class ArmEmulator:
+class ArmEmulator(EmulatedFirmware):
     """The stepper controller's firmware behind a transport.
 
     Args:
@@ -161,6 +160,8 @@ class ArmEmulator:
         on_record: called with each :class:`CommandRecord` and :class:`EventRecord` as it is logged.
     """
 
+    _logger = logger
+
     def __init__(
         self,
         transport: Transport,
@@ -172,31 +173,26 @@ class ArmEmulator:
         seed: int | None = None,
         on_record: Callable[[object], None] | None = None,
     ):
-        self.transport = transport
-        self.config = config if config is not None else ArmDeviceConfig()
+        super().__init__(
+            transport,
+            config=config if config is not None else ArmDeviceConfig(),
+            clock=clock,
+            plant=plant,
+            seed=seed,
+            on_record=on_record,
+        )
         self.geometry = self.config.geometry
-        self.clock = clock
-        self.plant = plant
         self.pose_transport = pose_transport
         if plant is not None:
             limit = plant.config.capstan_angle_limit
             if self.geometry.to_rad(self.config.travel_usteps) > limit:
                 raise ConfigError(f"the device's travel exceeds the plant's capstan_angle_limit of {limit} rad")
-        self._on_record = on_record
-        self._rng = random.Random(seed) if seed is not None else secrets.SystemRandom()
         self.motors = [StepperAxis() for _ in range(MOTOR_COUNT)]
         """The four motors (rotors kept across reboots)."""
-        self.commands: list[CommandRecord] = []
-        """Every host frame, with its verdict (kept across reboots)."""
         self.executed: list[ExecutedTargets] = []
         """Every SET_TARGETS taken on (kept across reboots)."""
-        self.events: list[EventRecord] = []
-        """Everything the device did by itself (kept across reboots)."""
-        self.boot_count = 0
         self.boot_id = 0
         self._last_motion_s = self.clock()
-        self._plant_t0_s = self.clock()
-        self._plant_steps = 0
         self._pose_seq = 0
         self.last_observation = None
         """The plant's last observation (1, 11), or None."""
@@ -220,10 +216,6 @@ class ArmEmulator:
         """The watchdog stopped the motors since the last ARM."""
         return self._watchdog_flag
 
-    @property
-    def decoder(self) -> FrameDecoder:
-        return self._decoder
-
     def rotor_angles(self) -> list[float]:
         """The rotors' angles [rad] (what the capstans really turned to)."""
         return [self.geometry.to_rad(m.rotor) for m in self.motors]
@@ -232,14 +224,7 @@ class ArmEmulator:
         """One pass of the main loop: move the motors, read and answer frames (waiting up to ``wait_s`` [s]
         for the first), run the watchdog, step the plant."""
         self._move(self.clock())
-        data = self.transport.receive(wait_s)
-        while data:
-            frames = self._decoder.feed(data)
-            if self.transport.datagram:
-                self._decoder.flush()
-            for frame in frames:
-                self._handle(frame, self.clock())
-            data = self.transport.receive(0.0)
+        self._receive(wait_s, self._handle_all)
         now = self.clock()
         self._move(now)
         busy = self._armed or any(m.moving for m in self.motors)
@@ -271,11 +256,7 @@ class ArmEmulator:
 
     # ---- boot, motion ----------------------------------------------------------------------------------
     def _boot(self) -> None:
-        old = self.boot_id
-        new = old
-        while new in (old, 0):
-            new = self._rng.getrandbits(16)
-        self.boot_id = new
+        self.boot_id = self._draw_boot_id(self.boot_id, 16)
         self._boot_s = self.clock()
         self._decoder = FrameDecoder()
         self._frame_seq = 0
@@ -334,6 +315,10 @@ class ArmEmulator:
             m.stop(accel)
 
     # ---- frames ----------------------------------------------------------------------------------------
+    def _handle_all(self, frames: list[Frame]) -> None:
+        for frame in frames:
+            self._handle(frame, self.clock())
+
     def _handle(self, frame: Frame, now_s: float) -> None:
         t = frame.msg_type
         if t not in HOST_TYPES:
@@ -422,10 +407,6 @@ class ArmEmulator:
         return Result.ACCEPTED
 
     # ---- replies ---------------------------------------------------------------------------------------
-    def _send(self, msg_type: MsgType, body: bytes) -> None:
-        self.transport.send(encode_frame(self._frame_seq, msg_type, body))
-        self._frame_seq = (self._frame_seq + 1) % SEQ_MODULUS
-
     def _send_ident(self, echo_seq: int) -> None:
         c, g = self.config, self.geometry
         hard = c.hard_limits
@@ -469,19 +450,7 @@ class ArmEmulator:
         self._send(MsgType.STATE, body)
         self._log(CommandRecord(now_s, frame.seq, frame.msg_type, "accepted" if result == 0 else result.reason))
 
-    # ---- logs and plant --------------------------------------------------------------------------------
-    def _log(self, record: CommandRecord) -> None:
-        self.commands.append(record)
-        if self._on_record is not None:
-            self._on_record(record)
-
-    def _event(self, kind: str, detail: str) -> None:
-        record = EventRecord(self.clock(), kind, detail)
-        self.events.append(record)
-        logger.info("%.6f s %s: %s", record.time_s, kind, detail)
-        if self._on_record is not None:
-            self._on_record(record)
-
+    # ---- plant -----------------------------------------------------------------------------------------
     def _step_plant(self, now_s: float) -> None:
         import numpy as np
 

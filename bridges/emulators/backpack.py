@@ -27,8 +27,6 @@ from __future__ import annotations
 
 import logging
 import math
-import random
-import secrets
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -46,8 +44,10 @@ from bridges.backpack import (
     MsgType,
     Result,
 )
+from bridges.emulators.base import EmulatedFirmware
+from bridges.emulators.records import EventRecord  # noqa: F401 - importable here
 from bridges.errors import AuthError, ConfigError
-from bridges.framing import PROTOCOL_VERSION, SEQ_MODULUS, Frame, FrameDecoder, encode_frame
+from bridges.framing import PROTOCOL_VERSION, Frame, FrameDecoder
 from bridges.stim_limits import RHS2116_MAX_CODE, STIM_TRAIN_BODY, Polarity, StimLimits
 from bridges.transport import Transport
 
@@ -153,15 +153,6 @@ class CommandRecord:
     train_id: int | None = None
 
 
-@dataclass(slots=True)
-class EventRecord:
-    """Something the device did by itself (a train ended, the watchdog tripped, a reboot, the plant)."""
-
-    time_s: float
-    kind: str
-    detail: str
-
-
 class _DeviceLimits:
     """The firmware's copy of the limits, in integer wire units."""
 
@@ -203,7 +194,7 @@ def make_cockroach_plant(*, seed: int = 0, control_dt: float = 0.05, config=None
     return plant
 
 
-class BackpackEmulator:
+class BackpackEmulator(EmulatedFirmware):
     """The backpack's firmware behind a transport.
 
     Args:
@@ -223,6 +214,8 @@ class BackpackEmulator:
         fault: the current :class:`~bridges.backpack.Fault` (NONE until a fault; cleared by a reboot).
     """
 
+    _logger = logger
+
     def __init__(
         self,
         transport: Transport,
@@ -234,30 +227,24 @@ class BackpackEmulator:
         seed: int | None = None,
         on_record: Callable[[object], None] | None = None,
     ):
-        self.transport = transport
-        self.config = config if config is not None else BackpackDeviceConfig()
+        super().__init__(
+            transport,
+            config=config if config is not None else BackpackDeviceConfig(),
+            clock=clock,
+            plant=plant,
+            seed=seed,
+            on_record=on_record,
+        )
         if not isinstance(key, bytes | bytearray) or not key:
             raise ConfigError("the device key must be non-empty bytes")
         self._key = bytes(key)
-        self.clock = clock
-        self.plant = plant
-        self._on_record = on_record
-        self._rng = random.Random(seed) if seed is not None else secrets.SystemRandom()
         self._limits = _DeviceLimits(self.config.limits, len(self.config.channel_stimulus))
         self._link_timeout_us = round(self.config.link_timeout_s * 1e6)
-        self.commands: list[CommandRecord] = []
-        """Every host message, with its verdict (kept across reboots)."""
-        self.events: list[EventRecord] = []
-        """Everything the device did by itself (kept across reboots)."""
         self.delivered: list[DeliveredTrain] = []
         """Every train the emulated chip ran (kept across reboots)."""
         self.rejected: Counter[str] = Counter()
         """Rejected host messages by reason (since construction)."""
-        self.boot_count = 0
-        """Reboots since construction."""
         self.boot_nonce = 0
-        self._plant_t0_s = self.clock()
-        self._plant_steps = 0
         self._plant_pending: tuple[int, float, int] | None = None
         self._boot()
 
@@ -272,27 +259,11 @@ class BackpackEmulator:
         """Whether a train is running."""
         return self._active is not None
 
-    @property
-    def decoder(self) -> FrameDecoder:
-        """The frame decoder of the current boot (its rejection counters)."""
-        return self._decoder
-
     def service(self, wait_s: float = 0.0) -> None:
         """One pass of the main loop: end finished trains, read and answer frames (waiting up to
         ``wait_s`` [s] for the first), run the watchdog, advance the plant."""
         self._end_completed(self._now_us())
-        data = self.transport.receive(wait_s)
-        while data:
-            frames = self._decoder.feed(data)
-            if self.transport.datagram:
-                self._decoder.flush()
-            now_s = self.clock()
-            if now_s < self._booting_until_s:
-                self.rejected["booting"] += len(frames)
-            else:
-                for frame in frames:
-                    self._handle(frame, now_s)
-            data = self.transport.receive(0.0)
+        self._receive(wait_s, self._handle_all)
         now_us = self._now_us()
         self._end_completed(now_us)
         if self._active is not None and now_us - self._last_valid_us > self._link_timeout_us:
@@ -333,11 +304,7 @@ class BackpackEmulator:
 
     # ---- boot and time ---------------------------------------------------------------------------------
     def _boot(self) -> None:
-        old = self.boot_nonce
-        nonce = old
-        while nonce in (old, 0):
-            nonce = self._rng.getrandbits(32)
-        self.boot_nonce = nonce
+        self.boot_nonce = self._draw_boot_id(self.boot_nonce, 32)
         self.fault = Fault.NONE
         self.last_host_seq = 0
         self._device_seq = 0
@@ -356,6 +323,14 @@ class BackpackEmulator:
         return round(self.clock() * 1e6)
 
     # ---- frames ----------------------------------------------------------------------------------------
+    def _handle_all(self, frames: list[Frame]) -> None:
+        now_s = self.clock()
+        if now_s < self._booting_until_s:
+            self.rejected["booting"] += len(frames)
+        else:
+            for frame in frames:
+                self._handle(frame, now_s)
+
     def _handle(self, frame: Frame, now_s: float) -> None:
         now_us = round(now_s * 1e6)
         t = frame.msg_type
@@ -507,8 +482,7 @@ class BackpackEmulator:
     def _send(self, msg_type: MsgType, body: bytes) -> None:
         self._device_seq += 1
         payload = seal(self._key, PROTOCOL_VERSION, msg_type, self.boot_nonce, self._device_seq, body)
-        self.transport.send(encode_frame(self._frame_seq, msg_type, payload))
-        self._frame_seq = (self._frame_seq + 1) % SEQ_MODULUS
+        super()._send(msg_type, payload)
 
     def _ack(self, frame: Frame, auth_seq: int, result: Result, train_id: int = 0) -> None:
         self._send(MsgType.ACK, ACK_BODY.pack(frame.seq, frame.msg_type, auth_seq, int(result), train_id))
@@ -537,13 +511,6 @@ class BackpackEmulator:
         self.commands.append(record)
         if logger.isEnabledFor(logging.DEBUG):
             logger.debug("%s", record)
-        if self._on_record is not None:
-            self._on_record(record)
-
-    def _event(self, kind: str, detail: str) -> None:
-        record = EventRecord(self.clock(), kind, detail)
-        self.events.append(record)
-        logger.info("%.6f s %s: %s", record.time_s, kind, detail)
         if self._on_record is not None:
             self._on_record(record)
 

@@ -21,13 +21,12 @@ from __future__ import annotations
 
 import logging
 import math
-import random
-import secrets
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from bridges.emulators.records import CommandRecord, EventRecord
+from bridges.emulators.base import EmulatedFirmware
+from bridges.emulators.records import CommandRecord, EventRecord  # noqa: F401 - importable here
 from bridges.errors import ConfigError
 from bridges.fish_protocol import (
     FLAG_ARMED,
@@ -41,7 +40,7 @@ from bridges.fish_protocol import (
     MsgType,
     Result,
 )
-from bridges.framing import SEQ_MODULUS, Frame, FrameDecoder, encode_frame
+from bridges.framing import Frame, FrameDecoder
 from bridges.jy901b import STANDARD_GRAVITY, FrameType, Jy901bParser, accel_frame, angle_frame, gyro_frame
 from bridges.transport import Transport
 
@@ -110,7 +109,7 @@ def make_fish_plant(*, seed: int = 0, control_dt: float = 0.02, config=None, **p
     return plant
 
 
-class FishEmulator:
+class FishEmulator(EmulatedFirmware):
     """The fish's STM32 firmware behind a transport.
 
     Args:
@@ -122,6 +121,8 @@ class FishEmulator:
         on_record: called with each :class:`CommandRecord` and :class:`EventRecord` as it is logged.
     """
 
+    _logger = logger
+
     def __init__(
         self,
         transport: Transport,
@@ -132,26 +133,21 @@ class FishEmulator:
         seed: int | None = None,
         on_record: Callable[[object], None] | None = None,
     ):
-        self.transport = transport
-        self.config = config if config is not None else FishDeviceConfig()
-        self.clock = clock
-        self.plant = plant
-        self._on_record = on_record
-        self._rng = random.Random(seed) if seed is not None else secrets.SystemRandom()
+        super().__init__(
+            transport,
+            config=config if config is not None else FishDeviceConfig(),
+            clock=clock,
+            plant=plant,
+            seed=seed,
+            on_record=on_record,
+        )
         self._wire_limits = self.config.limits.wire
-        self.commands: list[CommandRecord] = []
-        """Every host frame, with its verdict (kept across reboots)."""
         self.executed: list[ExecutedGait] = []
         """Every gait applied (kept across reboots)."""
-        self.events: list[EventRecord] = []
-        """Everything the device did by itself (kept across reboots)."""
         self.imu = Jy901bParser()
         """The parser on the IMU's UART (its counters survive reboots: they describe the sensor's line)."""
         self._imu_line = b""
-        self.boot_count = 0
         self.boot_id = 0
-        self._plant_t0_s = self.clock()
-        self._plant_steps = 0
         self._next_imu_s = self.clock()
         self.last_observation = None
         """The plant's last observation (1, 9), or None."""
@@ -183,22 +179,11 @@ class FishEmulator:
     def watchdog_tripped(self) -> bool:
         return self._watchdog_flag
 
-    @property
-    def decoder(self) -> FrameDecoder:
-        return self._decoder
-
     def service(self, wait_s: float = 0.0) -> None:
         """One pass of the main loop: oscillator, radio frames (waiting up to ``wait_s`` [s] for the first),
         watchdog, plant and IMU."""
         self._advance(self.clock())
-        data = self.transport.receive(wait_s)
-        while data:
-            frames = self._decoder.feed(data)
-            if self.transport.datagram:
-                self._decoder.flush()
-            for frame in frames:
-                self._handle(frame, self.clock())
-            data = self.transport.receive(0.0)
+        self._receive(wait_s, self._handle_all)
         now = self.clock()
         self._advance(now)
         if self._armed and not self._watchdog_active and now - self._last_valid_s > self.config.watchdog_s:
@@ -225,11 +210,7 @@ class FishEmulator:
 
     # ---- boot and time ---------------------------------------------------------------------------------
     def _boot(self) -> None:
-        old = self.boot_id
-        new = old
-        while new in (old, 0):
-            new = self._rng.getrandbits(16)
-        self.boot_id = new
+        self.boot_id = self._draw_boot_id(self.boot_id, 16)
         self._boot_s = self.clock()
         self._decoder = FrameDecoder()
         self._frame_seq = 0
@@ -248,6 +229,10 @@ class FishEmulator:
             self._last_tick_s = now_s
 
     # ---- frames ----------------------------------------------------------------------------------------
+    def _handle_all(self, frames: list[Frame]) -> None:
+        for frame in frames:
+            self._handle(frame, self.clock())
+
     def _handle(self, frame: Frame, now_s: float) -> None:
         t = frame.msg_type
         if t not in HOST_TYPES:
@@ -293,10 +278,6 @@ class FishEmulator:
         self._watchdog_flag = False
         self.executed.append(ExecutedGait(now_s, seq, self.boot_id, a, f, b))
         return Result.ACCEPTED
-
-    def _send(self, msg_type: MsgType, body: bytes) -> None:
-        self.transport.send(encode_frame(self._frame_seq, msg_type, body))
-        self._frame_seq = (self._frame_seq + 1) % SEQ_MODULUS
 
     def _answer(self, frame: Frame, now_s: float, result: Result) -> None:
         flags = (
@@ -346,16 +327,3 @@ class FishEmulator:
             self.last_observation = obs
             _, _, _, _, _, yaw, rate, ax, ay = obs[0]
             self._imu_line += self._imu_burst(yaw, rate, ax, ay)
-
-    # ---- logs ------------------------------------------------------------------------------------------
-    def _log(self, record: CommandRecord) -> None:
-        self.commands.append(record)
-        if self._on_record is not None:
-            self._on_record(record)
-
-    def _event(self, kind: str, detail: str) -> None:
-        record = EventRecord(self.clock(), kind, detail)
-        self.events.append(record)
-        logger.info("%.6f s %s: %s", record.time_s, kind, detail)
-        if self._on_record is not None:
-            self._on_record(record)

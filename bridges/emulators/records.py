@@ -1,5 +1,6 @@
-"""Log records of the arm and fish emulators: every host frame with its verdict, and every action the
-device took by itself. Both lists are kept across reboots (a lab's log keeps everything)."""
+"""Log records of the emulators: every host frame with its verdict (the arm and fish emulators; the
+backpack's has its own :class:`~bridges.emulators.backpack.CommandRecord`), and every action the device
+took by itself (all three). Both lists are kept across reboots (a lab's log keeps everything)."""
 
 from __future__ import annotations
 
@@ -20,7 +21,8 @@ class CommandRecord:
 
 @dataclass(slots=True)
 class EventRecord:
-    """Something the device did by itself (watchdog, step loss, homing, reboot)."""
+    """Something the device did by itself (watchdog, step loss, homing, a train ended, a fault, a reboot,
+    the plant)."""
 
     time_s: float
     kind: str

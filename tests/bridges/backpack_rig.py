@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import random
 
+from bridge_rig import BridgeRig
+
 from bridges.auth import seal
 from bridges.backpack import RHS2116_MAX_CODE, STIM_TRAIN_BODY, BackpackBridge, StimTrain
 from bridges.emulators.backpack import BackpackEmulator
@@ -48,7 +50,7 @@ def raw_body(t: StimTrain, train_id: int = 1) -> bytes:
     )
 
 
-class Rig:
+class Rig(BridgeRig):
     """Host bridge + emulator on one simulated clock and link double.
 
     The emulator's main loop runs every :data:`TICK_S` on the clock; :meth:`run` is the host's control
@@ -67,28 +69,11 @@ class Rig:
         self.bridge = BackpackBridge(
             self.link.host, TEST_KEY, config=host_config, clock=self.clock, challenge=random.Random(seed).randbytes
         )
-        self.sent: list[tuple[float, bytes]] = []
-        send = self.link.host.send
-
-        def tap(data: bytes) -> None:
-            self.sent.append((self.clock.now, bytes(data)))
-            send(data)
-
-        self.link.host.send = tap
+        self.tap_host()
         self._raw_seq = 0x8000
 
     def start(self) -> BackpackBridge:
-        self.bridge.configure()
-        self.bridge.activate()
-        return self.bridge
-
-    def run(self, seconds: float, *, period_s: float = 0.01, each=None) -> None:
-        """The host's loop: ``read()`` (and ``each(now)``) every ``period_s`` for ``seconds``."""
-        for _ in range(round(seconds / period_s)):
-            self.bridge.read()
-            if each is not None:
-                each(self.clock.now)
-            self.clock.advance(period_s)
+        return super().start()
 
     def signed(self, msg_type: int, body: bytes = b"", *, key=TEST_KEY, nonce=None, auth_seq=None, sealed_type=None):
         """An authenticated payload: the device's current nonce and next sequence number by default."""

@@ -13,6 +13,7 @@ import random
 
 import numpy as np
 import pytest
+from bridge_rig import BridgeRig, documented_vector
 
 from bridges.arm import ArmBridge, ArmConfig
 from bridges.arm_protocol import SET_TARGETS_BODY, MotionLimits, MotorGeometry, MsgType
@@ -29,7 +30,7 @@ TICK_S = 0.001
 HEARTBEAT_S = ArmConfig().link.heartbeat_period_s
 
 
-class Rig:
+class Rig(BridgeRig):
     """Host bridge and emulated controller on one simulated clock and a stream-mode link double; with
     ``plant``, the softsim arm behind the controller and its tip pose on a second (datagram) double."""
 
@@ -50,27 +51,10 @@ class Rig:
         self.clock.every(TICK_S, self.device.service)
         self.pose = PoseSource(self.pose_link.host, clock=self.clock) if plant is not None else None
         self.bridge = ArmBridge(self.link.host, config=host_config, pose=self.pose, clock=self.clock)
-        self.sent: list[tuple[float, bytes]] = []
-        send = self.link.host.send
-
-        def tap(data: bytes) -> None:
-            self.sent.append((self.clock.now, bytes(data)))
-            send(data)
-
-        self.link.host.send = tap
+        self.tap_host()
 
     def start(self) -> ArmBridge:
-        self.bridge.configure()
-        self.bridge.activate()
-        return self.bridge
-
-    def run(self, seconds: float, *, period_s: float = 0.01, each=None) -> None:
-        """The host's loop: ``read()`` (and ``each(now)``) every ``period_s`` for ``seconds``."""
-        for _ in range(round(seconds / period_s)):
-            self.bridge.read()
-            if each is not None:
-                each(self.clock.now)
-            self.clock.advance(period_s)
+        return super().start()
 
     def sent_targets(self, since: int = 0) -> list[tuple]:
         """Every SET_TARGETS body put on the host's end of the wire (from send number ``since``), decoded."""
@@ -329,27 +313,10 @@ def test_closed_loop_the_tip_moves_as_softsims_arm_does_for_that_angle():
     assert np.allclose(rig.device.rotor_angles(), [commanded, 0, 0, 0], atol=2 / bridge.geometry.usteps_per_rad)
 
 
-def _documented_vector(heading: str) -> dict:
-    """The ``body``, ``frame crc`` and ``wire`` lines under ``heading`` in docs/bridges.md."""
-    from pathlib import Path
-
-    lines = (Path(__file__).resolve().parents[2] / "docs" / "bridges.md").read_text().splitlines()
-    out = {}
-    for line in lines[lines.index(heading) + 1 :]:
-        if line.startswith("#"):
-            break
-        for name in ("body", "wire"):
-            if line.startswith(name + " "):
-                out[name] = bytes.fromhex(line[len(name) :])
-        if line.startswith("frame crc"):
-            out["crc"] = int(line.split()[2], 16)
-    return out
-
-
 def test_the_arm_test_vector_of_docs_bridges_md():
     from bridges.framing import HEADER, crc16_ccitt_false
 
-    documented = _documented_vector("### Arm test vector")
+    documented = documented_vector("### Arm test vector")
     targets = ArmBridge(LinkDouble(SimClock(), seed=0).host).check([0.5, 0.0, 0.0, -1.0], 3.0, 100.0)
     assert (targets.usteps, targets.speed_usteps_s, targets.accel_usteps_s2) == ((255, 0, 0, -509), 1528, 50930)
     assert targets.body() == documented["body"]

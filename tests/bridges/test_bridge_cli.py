@@ -142,10 +142,15 @@ def test_no_device_answering_gives_one_line_and_exit_1(key_file, capsys):
     _one_line_error(capsys, url, "no IDENT answer within 1.0 s")
 
 
+def _cli_process(argv: list[str]) -> subprocess.Popen:
+    """``argv`` started in its own session (a signal reaches it alone), its output piped as text."""
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
 def test_ctrl_c_stops_the_emulator_with_one_line(key_file):
     """As a terminal's Ctrl-C: exit code 130, one line saying what happened, no traceback."""
     url = f"udp://127.0.0.1:{_free_udp_port()}"
-    process = subprocess.Popen(
+    process = _cli_process(
         [
             sys.executable,
             "-m",
@@ -158,11 +163,7 @@ def test_ctrl_c_stops_the_emulator_with_one_line(key_file):
             "--key-file",
             key_file,
             "--no-plant",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
+        ]
     )
     try:
         first = process.stdout.readline()
@@ -218,13 +219,9 @@ def test_check_and_emulate_the_arm_over_a_socket(capsys):
 
 def test_check_and_emulate_the_fish_over_a_pty():
     """The fish emulator creates a pty and prints its path; check opens that path at 9600 baud."""
-    process = subprocess.Popen(
+    process = _cli_process(
         [sys.executable, "-m", "softsim.cli", "bridge", "emulate", "fish", "--url", "pty://", "--no-plant"]
-        + ["--seconds", "60", "--seed", "2"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
+        + ["--seconds", "60", "--seed", "2"]
     )
     try:
         first = process.stdout.readline()

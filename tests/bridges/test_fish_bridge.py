@@ -12,6 +12,7 @@ import math
 import random
 
 import pytest
+from bridge_rig import BridgeRig, documented_vector
 
 from bridges.device_end import PacedTransport
 from bridges.emulators.fish import FishEmulator, make_fish_plant
@@ -42,7 +43,7 @@ GAIT = (math.radians(20.0), 1.5, math.radians(-5.0))
 """A gait inside the limits: 20 deg at 1.5 Hz, biased 5 deg to starboard."""
 
 
-class Rig:
+class Rig(BridgeRig):
     """Host bridge and emulated STM32 on one simulated clock and a stream-mode link double."""
 
     def __init__(self, *, seed=0, faults=None, radio=True, host_config=None, device_config=None, plant=None):
@@ -52,27 +53,10 @@ class Rig:
         self.device = FishEmulator(self.link.device, config=device_config, clock=self.clock, plant=plant, seed=seed)
         self.clock.every(TICK_S, self.device.service)
         self.bridge = FishBridge(self.link.host, config=host_config, clock=self.clock)
-        self.sent: list[tuple[float, bytes]] = []
-        send = self.link.host.send
-
-        def tap(data: bytes) -> None:
-            self.sent.append((self.clock.now, bytes(data)))
-            send(data)
-
-        self.link.host.send = tap
+        self.tap_host()
 
     def start(self) -> FishBridge:
-        self.bridge.configure()
-        self.bridge.activate()
-        return self.bridge
-
-    def run(self, seconds: float, *, period_s: float = 0.01, each=None) -> None:
-        """The host's loop: ``read()`` (and ``each(now)``) every ``period_s`` for ``seconds``."""
-        for _ in range(round(seconds / period_s)):
-            self.bridge.read()
-            if each is not None:
-                each(self.clock.now)
-            self.clock.advance(period_s)
+        return super().start()
 
     def sent_frames(self, since: int = 0):
         decoder = FrameDecoder()
@@ -339,28 +323,11 @@ def test_cdeg_is_exact_at_the_limits():
     assert host.budget.utilisation < 0.5
 
 
-def _documented_vector(heading: str) -> dict:
-    """The ``body``, ``frame crc`` and ``wire`` lines under ``heading`` in docs/bridges.md."""
-    from pathlib import Path
-
-    lines = (Path(__file__).resolve().parents[2] / "docs" / "bridges.md").read_text().splitlines()
-    out = {}
-    for line in lines[lines.index(heading) + 1 :]:
-        if line.startswith("#"):
-            break
-        for name in ("body", "wire"):
-            if line.startswith(name + " "):
-                out[name] = bytes.fromhex(line[len(name) :])
-        if line.startswith("frame crc"):
-            out["crc"] = int(line.split()[2], 16)
-    return out
-
-
 def test_the_fish_test_vector_of_docs_bridges_md():
     from bridges.fish_protocol import encode_gait
     from bridges.framing import HEADER, crc16_ccitt_false
 
-    documented = _documented_vector("### Fish test vector")
+    documented = documented_vector("### Fish test vector")
     gait = encode_gait(math.radians(20.0), 1.5, math.radians(-5.0), GaitLimits())
     assert (gait.amplitude_cdeg, gait.frequency_mhz, gait.bias_cdeg) == (2000, 1500, -500)
     assert gait.body() == documented["body"]
