@@ -13,7 +13,6 @@ own stays safe. docs/scenes.md ("arm-fatigue") has the measurements.
 from __future__ import annotations
 
 import math
-import time
 from functools import partial
 
 import numpy as np
@@ -155,8 +154,12 @@ def run_arm_fatigue(
     task = task or SquareTask()
     trial_config = trial_config or TrialConfig()
     settings = settings or ControllerConfig()
-    plan = arm_run.plan_run(
+    plan = arm_run.start(
         "arm-fatigue",
+        recipe=arm_square.MODEL_RECIPE,
+        what="the arm model (trained at cycle 0)",
+        model_recipe=model_recipe,
+        progress=progress,
         trials=trials,
         out=out,
         plant=plant,
@@ -171,18 +174,7 @@ def run_arm_fatigue(
         record=record,
         log=log,
     )
-    say, out, processes = plan.say, plan.out, plan.processes
-    model_path, source = arm_run.resolve_model(
-        model,
-        rebuild_model=rebuild_model,
-        recipe=arm_square.MODEL_RECIPE if model_recipe is None else model_recipe,
-        cache=plan.cache,
-        device=device,
-        progress=progress,
-        say=say,
-        what="the arm model (trained at cycle 0)",
-    )
-    model_s = time.perf_counter() - plan.started
+    say, out, model_path, model_s = plan.say, plan.out, plan.model_path, plan.model_s
     results, metrics = {}, {}
     counts = [0.0, cycles] if cycles > 0 else [0.0]
     for n in counts:
@@ -215,32 +207,20 @@ def run_arm_fatigue(
             arm_square.record_result(recorder, results[worn], task)
         finally:
             recorder.close()
-    head = arm_run.report_head(
-        plan,
-        plant=plant,
-        trials=trials,
-        seed=seed,
-        seconds=results[worn]["steps"] * task.control_dt,
-        configs={"fatigue_config": fatigue, "task": task, "trial_config": trial_config, "controller_config": settings},
-        model_path=model_path,
-        source=source,
-        eps=results[worn]["eps"],
-        device=device,
-    )
     wear = {
         label: {"modulus_damage": float(modulus_damage(n, fatigue)), "slack_growth_m": float(slack_growth(n, fatigue))}
         for label, n in zip(results, counts, strict=True)
     }
-    extra = {
-        "cycles": counts,
-        "wear": wear,
-        "paper": PAPER,
-        "controllers": metrics,
-        "rollout_misses": sum(r["rollout_misses"] for r in results.values()),
-        "model_s": model_s,
-    }
-    written = report.write_metrics(
-        out / "metrics.json", {**head, **extra, "wall_s": time.perf_counter() - plan.started}
+    written = arm_run.write_report(
+        plan,
+        seconds=results[worn]["steps"] * task.control_dt,
+        configs={"fatigue_config": fatigue, "task": task, "trial_config": trial_config, "controller_config": settings},
+        eps=results[worn]["eps"],
+        cycles=counts,
+        wear=wear,
+        paper=PAPER,
+        controllers=metrics,
+        rollout_misses=sum(r["rollout_misses"] for r in results.values()),
     )
     for label in results:
         arm_square.plot_trajectories(

@@ -17,7 +17,6 @@ measurements.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -295,8 +294,13 @@ def run_arm_obstacle(
     task = task or ObstacleTask()
     trial_config = trial_config or TrialConfig()
     settings = settings or ControllerConfig()
-    plan = arm_run.plan_run(
+    plan = arm_run.start(
         "arm-obstacle",
+        recipe=MODEL_RECIPE,
+        what="the arm-obstacle model (tip and markers)",
+        shipped_name="arm-obstacle",
+        model_recipe=model_recipe,
+        progress=progress,
         trials=trials,
         out=out,
         plant=plant,
@@ -311,19 +315,7 @@ def run_arm_obstacle(
         record=record,
         log=log,
     )
-    say, out = plan.say, plan.out
-    model_path, source = arm_run.resolve_model(
-        model,
-        rebuild_model=rebuild_model,
-        recipe=MODEL_RECIPE if model_recipe is None else model_recipe,
-        cache=plan.cache,
-        device=device,
-        progress=progress,
-        say=say,
-        what="the arm-obstacle model (tip and markers)",
-        shipped_name="arm-obstacle",
-    )
-    model_s = time.perf_counter() - plan.started
+    say, out, model_path, model_s = plan.say, plan.out, plan.model_path, plan.model_s
     result = arm_trials.simulate_lanes(
         model_path,
         task,
@@ -350,21 +342,14 @@ def run_arm_obstacle(
             _record(recorder, result, task)
         finally:
             recorder.close()
-    head = arm_run.report_head(
+    written = arm_run.write_report(
         plan,
-        plant=plant,
-        trials=trials,
-        seed=seed,
         seconds=result["steps"] * task.control_dt,
         configs={"task": task, "trial_config": trial_config, "controller_config": settings},
-        model_path=model_path,
-        source=source,
         eps=result["eps"],
-        device=device,
-    )
-    extra = {"paper": PAPER, "controllers": metrics, "rollout_misses": result["rollout_misses"], "model_s": model_s}
-    written = report.write_metrics(
-        out / "metrics.json", {**head, **extra, "wall_s": time.perf_counter() - plan.started}
+        paper=PAPER,
+        controllers=metrics,
+        rollout_misses=result["rollout_misses"],
     )
     plot_top_view(result, task, out / "top_view.png")
     plot_safety_over_time(result, task, out / "safety.png")

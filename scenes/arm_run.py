@@ -5,7 +5,7 @@ work, find the model (shipped, given or rebuilt), and start ``metrics.json`` wit
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from scenes import shipped
@@ -15,7 +15,7 @@ from scenes.trials import check_count, check_seed, default_processes
 from softsim.params import check_positive
 from softsim.paths import input_file, output_dir, output_file
 
-__all__ = ["PLANTS", "RunPlan", "plan_run", "report_head", "resolve_model"]
+__all__ = ["PLANTS", "RunPlan", "plan_run", "report_head", "resolve_model", "start", "write_report"]
 
 PLANTS = ("sim",)
 """Plants the arm scenes run on: ``sim`` is the Warp arm (``softsim.arm.plant.ArmPlant``)."""
@@ -23,7 +23,8 @@ PLANTS = ("sim",)
 
 @dataclass(frozen=True)
 class RunPlan:
-    """A checked run: where it writes, where models are cached, how many processes, when it started."""
+    """A checked run: where it writes, where models are cached, how many processes, when it started; after
+    :func:`start`, also the model it runs."""
 
     scene: str
     say: object
@@ -31,6 +32,13 @@ class RunPlan:
     cache: Path
     processes: int
     started: float
+    plant: str = "sim"
+    trials: int = 1
+    seed: int = 0
+    device: str | None = None
+    model_path: Path | None = None
+    source: str | None = None
+    model_s: float = 0.0
 
 
 def plan_run(
@@ -77,7 +85,56 @@ def plan_run(
     out = output_dir(out, what="output directory")
     if record:
         output_file(out / f"{scene}.rrd", what="recording")
-    return RunPlan(scene, log or (lambda _line: None), out, cache, processes, time.perf_counter())
+    say = log or (lambda _line: None)
+    return RunPlan(scene, say, out, cache, processes, time.perf_counter(), plant, int(trials), int(seed), device)
+
+
+def start(
+    scene: str,
+    *,
+    recipe: dict,
+    what: str,
+    shipped_name: str = "arm-square",
+    model_recipe=None,
+    progress: bool = True,
+    **options,
+) -> RunPlan:
+    """:func:`plan_run` with ``options``, then :func:`resolve_model` (``model_recipe``, default ``recipe``): the
+    checked run with the model it runs and the time finding it took."""
+    plan = plan_run(scene, **options)
+    model_path, source = resolve_model(
+        options["model"],
+        rebuild_model=options["rebuild_model"],
+        recipe=recipe if model_recipe is None else model_recipe,
+        cache=plan.cache,
+        device=plan.device,
+        progress=progress,
+        say=plan.say,
+        what=what,
+        shipped_name=shipped_name,
+    )
+    return replace(plan, model_path=model_path, source=source, model_s=time.perf_counter() - plan.started)
+
+
+def write_report(plan: RunPlan, *, seconds: float, configs: dict, eps, **entries) -> dict:
+    """Write ``metrics.json`` (scenes.report) with :func:`report_head`'s entries, the scene's ``entries``, the
+    model's time and the wall time; return what was written."""
+    from scenes import report
+
+    head = report_head(
+        plan,
+        plant=plan.plant,
+        trials=plan.trials,
+        seed=plan.seed,
+        seconds=seconds,
+        configs=configs,
+        model_path=plan.model_path,
+        source=plan.source,
+        eps=eps,
+        device=plan.device,
+    )
+    body = {**head, **entries, "model_s": plan.model_s, "wall_s": time.perf_counter() - plan.started}
+    return report.write_metrics(plan.out / "metrics.json", body)
 
 
 def resolve_model(

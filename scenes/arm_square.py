@@ -22,7 +22,6 @@ docs/scenes.md describes the scene, the pieces between plant and controller, and
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -466,8 +465,12 @@ def run_arm_square(
     task = task or SquareTask()
     trial_config = trial_config or TrialConfig()
     settings = settings or ControllerConfig()
-    plan = arm_run.plan_run(
+    plan = arm_run.start(
         "arm-square",
+        recipe=MODEL_RECIPE,
+        what="the arm-square model",
+        model_recipe=model_recipe,
+        progress=progress,
         trials=trials,
         out=out,
         plant=plant,
@@ -482,18 +485,7 @@ def run_arm_square(
         record=record,
         log=log,
     )
-    say, out = plan.say, plan.out
-    model_path, source = arm_run.resolve_model(
-        model,
-        rebuild_model=rebuild_model,
-        recipe=MODEL_RECIPE if model_recipe is None else model_recipe,
-        cache=plan.cache,
-        device=device,
-        progress=progress,
-        say=say,
-        what="the arm-square model",
-    )
-    model_s = time.perf_counter() - plan.started
+    say, out, model_path, model_s = plan.say, plan.out, plan.model_path, plan.model_s
     result = simulate_lanes(  # loads the model first, refusing a misfit checkpoint
         model_path,
         processes=plan.processes,
@@ -519,21 +511,14 @@ def run_arm_square(
         finally:
             recorder.close()
     metrics = summarize(result, task)
-    head = arm_run.report_head(
+    written = arm_run.write_report(
         plan,
-        plant=plant,
-        trials=trials,
-        seed=seed,
         seconds=result["steps"] * task.control_dt,
         configs={"task": task, "trial_config": trial_config, "controller_config": settings},
-        model_path=model_path,
-        source=source,
         eps=result["eps"],
-        device=device,
-    )
-    extra = {"paper": PAPER, "controllers": metrics, "rollout_misses": result["rollout_misses"], "model_s": model_s}
-    written = report.write_metrics(
-        out / "metrics.json", {**head, **extra, "wall_s": time.perf_counter() - plan.started}
+        paper=PAPER,
+        controllers=metrics,
+        rollout_misses=result["rollout_misses"],
     )
     plot_tsf(metrics, result, task, out / "tsf_boxplot.png")
     plot_trajectories(result, task, out / "trajectories.png")
