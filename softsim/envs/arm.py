@@ -27,7 +27,7 @@ from softsim.arm.config import RodArmConfig
 from softsim.arm.datagen import CONTROL_DT
 from softsim.arm.plant import ArmPlant
 from softsim.envs.core import SoftsimEnv, SoftsimVectorEnv, Task, metadata
-from softsim.envs.render import circle, finish_axes, rerun_module
+from softsim.envs.render import circle, finish_axes
 from softsim.params import check_nonnegative, check_positive
 from softsim.spec import Spec
 
@@ -178,10 +178,9 @@ class ArmReach(Task):
         return ArmRecorder(path, app_id="softsim_arm_reach", series={"distance": ["distance [m]"]})
 
     def log_frame(self, recorder, frame: int, time: float) -> None:
-        rr = rerun_module()
         tension = self.plant.state.tendon_tension.numpy()[0]
         recorder.log_arm(frame, time, self.plant.node_positions()[0], tension)
-        recorder.rec.log("world/target", rr.Points3D([self.target[0]], radii=self.tolerance, colors=[[60, 180, 75]]))
+        recorder.log_points("target", [self.target[0]], radius=self.tolerance, color=[60, 180, 75])
         recorder.log_scalars("distance", self.distance()[0])
 
 
