@@ -25,6 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from softsim.fish import FishConfig, FishPlant, Model, Solver, body_kinematics  # noqa: E402
+from softsim.fish.thrust import thrust_parts  # noqa: E402
 
 RECORD_DT = 4.0e-3
 PRESCRIBED = {
@@ -33,19 +34,6 @@ PRESCRIBED = {
     "servo_time_constant": 1.0e-3,
     "servo_rate_limit": 100.0,
 }
-GAUSS = ((-math.sqrt(0.6), 5.0 / 9.0), (0.0, 8.0 / 9.0), (math.sqrt(0.6), 5.0 / 9.0))
-
-
-def perp(v: np.ndarray) -> np.ndarray:
-    """Rotate vectors (..., 2) by +90 degrees."""
-    return np.stack([-v[..., 1], v[..., 0]], axis=-1)
-
-
-def point_velocity(body: dict, k: int, point: np.ndarray) -> np.ndarray:
-    """Velocity [m/s] of points of link k (rigid-body motion about its centroid)."""
-    return body["link_velocities"][:, :, k] + body["link_rates"][:, :, k, None] * perp(
-        point - body["link_centroids"][:, :, k]
-    )
 
 
 def tethered_thrust(amplitude, frequency, settle: float, window: float, dt: float, **overrides) -> dict:
@@ -72,42 +60,17 @@ def tethered_thrust(amplitude, frequency, settle: float, window: float, dt: floa
     body = {key: np.stack([r[key] for r in records], axis=1) for key in records[0]}
 
     heading = s0.joint_q.numpy().astype(np.float64)[:, 2]
-    ahead = np.stack([np.cos(heading), np.sin(heading)], axis=-1)[:, None, :]
-    lateral = perp(ahead)
-    p = model.parameters
-    rho = p["fluid_density"][:, None]
-    m_te = 0.25 * math.pi * rho * model.fin_span**2 * p["added_mass_coefficient"][:, None]
-    trailing_edge = body["body_points"][:, :, 4]
-    v_te = point_velocity(body, 3, trailing_edge)
-    fin_angle = body["link_angles"][:, :, 3]
-    t_fin = np.stack([np.cos(fin_angle), np.sin(fin_angle)], axis=-1)
-    n_fin = perp(t_fin)
-    u, w = (v_te * t_fin).sum(-1), (v_te * n_fin).sum(-1)
-    te_force = 0.5 * (m_te * w**2)[..., None] * t_fin - (m_te * u * w)[..., None] * n_fin
-    lengths = model.link_length.numpy().astype(np.float64)
-    depths = model.link_depth.numpy().astype(np.float64)
-    perimeters = model.link_perimeter.numpy().astype(np.float64)
-    resistive = np.zeros_like(fin_angle)
-    for k in range(4):
-        t_k = np.stack([np.cos(body["link_angles"][:, :, k]), np.sin(body["link_angles"][:, :, k])], axis=-1)
-        n_k = perp(t_k)
-        for xi, weight in GAUSS:
-            sigma, ds = 0.5 * lengths[k] * (1.0 + xi), 0.5 * lengths[k] * weight
-            v = point_velocity(body, k, body["body_points"][:, :, k] - sigma * t_k)
-            u_k, w_k = (v * t_k).sum(-1), (v * n_k).sum(-1)
-            f_n = -0.5 * rho * p["crossflow_coefficient"][:, None] * depths[k] * np.abs(w_k) * w_k
-            f_t = -0.5 * rho * p["skin_friction_coefficient"][:, None] * perimeters[k] * np.abs(u_k) * u_k
-            resistive += ds * ((f_n[..., None] * n_k + f_t[..., None] * t_k) * ahead).sum(-1)
-    rate_limit = np.broadcast_to(p["servo_rate_limit"], frequency.shape)
+    parts = thrust_parts(model, body, heading)
+    rate_limit = np.broadcast_to(model.parameters["servo_rate_limit"], frequency.shape)
     return {
         "amplitude": amplitude,
         "frequency": frequency,
-        "te_amplitude": 0.5 * np.ptp((trailing_edge * lateral).sum(-1), axis=1),
-        "fin_amplitude": 0.5 * np.ptp(fin_angle - heading[:, None], axis=1),
-        "thrust": -(body["force"][..., :2] * ahead).sum(-1).mean(axis=1),
-        "lighthill": 0.5 * m_te[:, 0] * (((v_te * lateral).sum(-1)) ** 2).mean(axis=1),
-        "te_term": (te_force * ahead).sum(-1).mean(axis=1),
-        "resistive": resistive.mean(axis=1),
+        "te_amplitude": parts["te_amplitude"],
+        "fin_amplitude": 0.5 * np.ptp(parts["fin_angle"] - heading[:, None], axis=1),
+        "thrust": parts["thrust"],
+        "lighthill": parts["lighthill"],
+        "te_term": parts["te_term"],
+        "resistive": parts["resistive"],
         "saturated": np.abs(body["servo_rate"]).max(axis=1) >= rate_limit * (1.0 - 1e-6),
     }
 
