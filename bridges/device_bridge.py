@@ -98,6 +98,14 @@ class ArmedDeviceBridge(Bridge):
         return self._snapshot()
 
     # ---- lifecycle hooks -------------------------------------------------------------------------------
+    def on_refresh(self) -> None:
+        """A HEARTBEAT answered: the device's answer frame reports its state as of now.
+
+        Raises:
+            LinkLost: if no answer comes within the handshake timeout.
+        """
+        self._request(self.msg_types.HEARTBEAT, stop=lambda: self._resync)  # a reboot: read re-handshakes
+
     def on_cleanup(self) -> None:
         self._boot_id = None
 
@@ -182,19 +190,20 @@ class ArmedDeviceBridge(Bridge):
         self.stats.note_echo(echo_seq, self.clock())
         return None
 
-    def _request(self, msg_type: IntEnum, body: bytes = b"") -> int:
-        """Send an idempotent request, resent every heartbeat period until its answer comes; its result."""
+    def _request(self, msg_type: IntEnum, body: bytes = b"", *, stop: Callable[[], bool] | None = None) -> int | None:
+        """Send an idempotent request, resent every heartbeat period until its answer comes; its result
+        (None if ``stop()`` came true first)."""
         link = self.link_config
         deadline = self.clock() + link.handshake_timeout_s
         sent: list[int] = []
 
         def answered() -> bool:
-            return any(seq in self._answers for seq in sent)
+            return any(seq in self._answers for seq in sent) or (stop is not None and stop())
 
         while True:
             sent.append(self.send_frame(msg_type, body))
             if self.wait_until(answered, min(link.heartbeat_period_s, deadline - self.clock())):
-                return next(self._answers[seq] for seq in sent if seq in self._answers)
+                return next((self._answers[seq] for seq in sent if seq in self._answers), None)
             if self.clock() >= deadline:
                 raise LinkLost(f"{self.name}: no answer to {msg_type.name} within {link.handshake_timeout_s} s")
 

@@ -376,8 +376,13 @@ class Bridge(ABC):
             self._state = LifecycleState.FINALIZED
             self._close_owned()
 
-    def read(self) -> dict[str, object]:
+    def read(self, *, refresh: bool = False) -> dict[str, object]:
         """Service the link and return the device's state interfaces (name -> value).
+
+        Args:
+            refresh: first ask the device for its state and wait for the answer (:meth:`on_refresh`, one
+                round trip), so that the values are as of now rather than as of the device's last answer
+                (a control loop that samples the device once per period).
 
         Raises:
             LifecycleError: unless ACTIVE.
@@ -386,6 +391,8 @@ class Bridge(ABC):
         self._require("read", LifecycleState.ACTIVE)
         try:
             self._service()
+            if refresh:
+                self.on_refresh()
             return self.on_read()
         except BaseException as exc:
             typed = self._fail(exc)
@@ -520,6 +527,10 @@ class Bridge(ABC):
     def on_write(self, command: Mapping[str, object]) -> None:
         """Validate and send a command; raise :class:`~bridges.errors.LimitViolation` for a value over a
         limit (never clamp)."""
+
+    def on_refresh(self) -> None:
+        """Ask the device for its state and wait for the answer (``read(refresh=True)``)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot refresh its state on request")
 
     def on_configure(self) -> None:  # noqa: B027 - an optional hook: doing nothing is its default
         """Identify the device (called with the transport open)."""

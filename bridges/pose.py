@@ -15,7 +15,7 @@ import math
 import struct
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from bridges.errors import ConfigError
@@ -77,7 +77,8 @@ class PoseSource:
 
     Args:
         transport: a URL to listen on (``udp://0.0.0.0:5006``), or an open datagram transport (the caller's).
-        marker_id: the marker to follow; poses of other markers are counted and ignored.
+        marker_id: the marker to follow (the tip's); poses of markers not followed are counted and ignored.
+        markers: further marker ids to follow (e.g. markers along the arm); :meth:`fresh` takes the id.
         clock: monotonic time source [s].
         max_age_s: :meth:`fresh` returns None once the newest pose arrived longer ago than this [s]
             (0.1 s: a few frames of a 30-60 Hz camera [choice]).
@@ -91,6 +92,7 @@ class PoseSource:
         transport: Transport | str,
         *,
         marker_id: int = 0,
+        markers: Sequence[int] = (),
         clock: Callable[[], float] = time.monotonic,
         max_age_s: float = 0.1,
         setting: str = "--pose-url",
@@ -103,11 +105,13 @@ class PoseSource:
         else:
             self.transport, self._owned = transport, False
         self.marker_id = marker_id
+        self.markers = (marker_id, *(m for m in markers if m != marker_id))
+        """Every marker followed, ``marker_id`` first."""
+        self.newest: dict[int, PoseSample] = {}
+        """The newest accepted pose of each marker followed."""
         self.clock = clock
         self.max_age_s = float(max_age_s)
         self._decoder = FrameDecoder()
-        self.latest: PoseSample | None = None
-        """The newest accepted pose, or None."""
         self.accepted = 0
         """Poses accepted."""
         self.rejected: Counter[str] = self._decoder.rejected
@@ -132,11 +136,18 @@ class PoseSource:
         self.accepted += count
         return count
 
-    def fresh(self) -> PoseSample | None:
-        """The newest pose if it arrived within ``max_age_s``, else None (after :meth:`poll`)."""
-        if self.latest is None or self.clock() - self.latest.received_s > self.max_age_s:
+    @property
+    def latest(self) -> PoseSample | None:
+        """The newest accepted pose of ``marker_id``, or None."""
+        return self.newest.get(self.marker_id)
+
+    def fresh(self, marker_id: int | None = None) -> PoseSample | None:
+        """The newest pose of ``marker_id`` (default: the followed ``marker_id``) if it arrived within
+        ``max_age_s``, else None (after :meth:`poll`)."""
+        sample = self.newest.get(self.marker_id if marker_id is None else marker_id)
+        if sample is None or self.clock() - sample.received_s > self.max_age_s:
             return None
-        return self.latest
+        return sample
 
     def close(self) -> None:
         """Close the transport if this reader opened it."""
@@ -149,7 +160,7 @@ class PoseSource:
         if len(frame.payload) != POSE_BODY.size:
             return "malformed"
         time_us, marker, flags, *values = POSE_BODY.unpack(frame.payload)
-        if marker != self.marker_id:
+        if marker not in self.markers:
             return "marker"
         if not flags & POSE_TRACKED:
             return "untracked"
@@ -159,7 +170,8 @@ class PoseSource:
         if abs(math.sqrt(sum(c * c for c in q)) - 1.0) > UNIT_TOLERANCE:
             return "not_unit"
         t = time_us / 1e6
-        if self.latest is not None and t <= self.latest.time_s:
+        last = self.newest.get(marker)
+        if last is not None and t <= last.time_s:
             return "old"
-        self.latest = PoseSample(t, self.clock(), marker, tuple(values[:3]), tuple(q))
+        self.newest[marker] = PoseSample(t, self.clock(), marker, tuple(values[:3]), tuple(q))
         return None

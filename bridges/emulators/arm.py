@@ -194,8 +194,6 @@ class ArmEmulator(EmulatedFirmware):
         self.boot_id = 0
         self._last_motion_s = self.clock()
         self._pose_seq = 0
-        self.last_observation = None
-        """The plant's last observation (1, 11), or None."""
         self._boot()
 
     # ---- public ----------------------------------------------------------------------------------------
@@ -234,7 +232,7 @@ class ArmEmulator(EmulatedFirmware):
             self._stop_all()
             self._armed = False
             self._event("watchdog", f"no valid frame for {now - self._last_valid_s:.3f} s: decelerate and hold")
-        if self.plant is not None:
+        if self.plant_running:
             self._step_plant(now)
 
     def inject_stall(self, motor: int, usteps: float) -> None:
@@ -459,7 +457,16 @@ class ArmEmulator(EmulatedFirmware):
             obs = plant.step(np.array([self.rotor_angles()]))
             self._plant_steps += 1
             self.last_observation = obs
-            if self.pose_transport is not None:
-                t = self._plant_t0_s + self._plant_steps * plant.dt
-                self.pose_transport.send(encode_pose(self._pose_seq, t, obs[0, :3], obs[0, 3:7]))
-                self._pose_seq += 1
+            self._on_plant_observation(obs, self._plant_t0_s + self._plant_steps * plant.dt)
+
+    def _on_plant_observation(self, obs, time_s: float) -> None:
+        """The tracker's datagrams of one image: the tip (marker 0, with its orientation), then each of the
+        plant's markers (ids 1, 2, ...: points, sent with the identity orientation)."""
+        if self.pose_transport is None:
+            return
+        poses = [(0, obs[0, :3], obs[0, 3:7])]
+        markers = range(len(self.plant.markers))
+        poses += [(1 + i, obs[0, 11 + 3 * i : 14 + 3 * i], (0.0, 0.0, 0.0, 1.0)) for i in markers]
+        for marker, position, orientation in poses:
+            self.pose_transport.send(encode_pose(self._pose_seq, time_s, position, orientation, marker_id=marker))
+            self._pose_seq += 1

@@ -269,7 +269,7 @@ class BackpackEmulator(EmulatedFirmware):
         if self._active is not None and now_us - self._last_valid_us > self._link_timeout_us:
             self._end_train(now_us, "link_lost")
             self._event("watchdog", f"no authentic host frame for {(now_us - self._last_valid_us) / 1e6:.3f} s")
-        if self.plant is not None:
+        if self.plant_running:
             self._step_plant(self.clock())
 
     def reboot(self) -> None:

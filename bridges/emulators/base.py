@@ -61,6 +61,29 @@ class EmulatedFirmware:
         """Reboots since construction."""
         self._plant_t0_s = self.clock()
         self._plant_steps = 0
+        self.last_observation = None
+        """The plant's last observation, or None."""
+        self.plant_running = plant is not None
+        """Whether the plant is stepped as time passes (from construction on; see :meth:`hold_plant`)."""
+
+    def hold_plant(self) -> None:
+        """Stop stepping the plant (it keeps its state) until :meth:`start_plant`: e.g. while the host
+        connects and homes before a trial."""
+        self.plant_running = False
+
+    def start_plant(self) -> None:
+        """Restart the plant behind the device at rest from now on (a trial begins): ``plant.reset()``, and
+        its periods counted from this moment. Needs a plant."""
+        if self.plant is None:
+            raise ValueError("start_plant: this device has no plant")
+        self.plant_running = True
+        self.last_observation = self.plant.reset()
+        self._plant_t0_s = self.clock()
+        self._plant_steps = 0
+        self._on_plant_observation(self.last_observation, self._plant_t0_s)
+
+    def _on_plant_observation(self, obs, time_s: float) -> None:
+        """What the device does with each plant observation (e.g. send a pose); nothing by default."""
 
     @property
     def decoder(self) -> FrameDecoder:

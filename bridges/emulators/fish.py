@@ -149,8 +149,6 @@ class FishEmulator(EmulatedFirmware):
         self._imu_line = b""
         self.boot_id = 0
         self._next_imu_s = self.clock()
-        self.last_observation = None
-        """The plant's last observation (1, 9), or None."""
         self._boot()
 
     # ---- public ----------------------------------------------------------------------------------------
@@ -293,7 +291,7 @@ class FishEmulator(EmulatedFirmware):
 
     # ---- IMU and plant ---------------------------------------------------------------------------------
     def _read_imu(self, now_s: float) -> None:
-        if self.plant is not None:
+        if self.plant_running:
             self._step_plant(now_s)
         else:
             while now_s >= self._next_imu_s - 1e-12:

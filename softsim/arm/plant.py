@@ -138,3 +138,7 @@ class ArmPlant:
     def node_positions(self) -> np.ndarray:
         """Current node positions [m], shape (world_count, node_count, 3) (for visualisation)."""
         return self.state.node_position.numpy()
+
+    def tendon_tensions(self) -> np.ndarray:
+        """Current tendon tensions [N], shape (world_count, 4)."""
+        return self.state.tendon_tension.numpy()

@@ -261,6 +261,36 @@ def test_step_loss_is_detected_and_the_arm_holds_until_rehomed(encoder, stall_fl
     assert abs(rig.device.rotor_angles()[1] - 0.5) < 2 / bridge.geometry.usteps_per_rad
 
 
+def test_a_refreshed_read_reports_the_motors_as_of_now_and_survives_a_reboot():
+    """``read(refresh=True)`` asks for the state: the positions are those of this moment, not of the
+    answer to the last command; after a device reboot it re-handshakes instead of waiting out a timeout."""
+    rig = Rig()
+    bridge = rig.start()
+    bridge.move_to([0.5, 0.0, 0.0, 0.0])
+    rig.clock.advance(0.2)  # the move is done (0.1 s at the top acceleration); the host has read nothing since
+    assert bridge.read()["capstan_0/position"] < 0.1  # the answer to SET_TARGETS: the move had not begun
+    assert bridge.read(refresh=True)["capstan_0/position"] == pytest.approx(0.5, abs=1 / bridge.geometry.usteps_per_rad)
+    rig.device.reboot()
+    start = rig.clock.now
+    state = bridge.read(refresh=True)
+    assert state["device/reboots"] == 1 and rig.clock.now - start < bridge.link_config.handshake_timeout_s
+    assert bridge.read()["arm/armed"] and rig.device.armed
+
+
+def test_the_pose_source_follows_several_markers_each_with_its_newest_pose():
+    clock = SimClock()
+    link = LinkDouble(clock, seed=0)
+    source = PoseSource(link.host, markers=(1, 2), clock=clock)
+    q = (0.0, 0.0, 0.0, 1.0)
+    for seq, (t, marker, x) in enumerate([(1.0, 0, 0.1), (1.0, 1, 0.2), (1.0, 2, 0.3), (0.9, 1, 9.0), (1.0, 3, 9.0)]):
+        link.device.send(encode_pose(seq, t, (x, 0.0, 0.0), q, marker_id=marker))
+    assert source.poll() == 3
+    assert source.markers == (0, 1, 2)
+    assert [source.fresh(m).position[0] for m in (0, 1, 2)] == pytest.approx([0.1, 0.2, 0.3])
+    assert source.fresh() is source.latest is source.newest[0]
+    assert source.rejected["old"] == 1 and source.rejected["marker"] == 1
+
+
 def test_the_pose_source_keeps_the_newest_valid_pose():
     clock = SimClock()
     link = LinkDouble(clock, seed=0)

@@ -1,0 +1,299 @@
+"""The arm as a plant behind its wire protocol: each world a softsim arm behind the emulated stepper
+controller, commanded through the host bridge over a serial link double, on a simulated clock.
+
+A scene's ``--plant emulator`` runs on :class:`EmulatedArmPlant` instead of
+:class:`softsim.arm.plant.ArmPlant`: the same ``reset(*, seed) -> obs`` / ``step(u) -> obs``, period and
+specs (DESIGN.md "Plant"), but every command goes the way it goes in the lab: through
+:class:`bridges.arm.ArmBridge` (limits checked, never clamped; angles to microsteps; framed), over the
+serial link (the bridge's line rate and a one-way latency imposed), into the emulated firmware
+(:class:`bridges.emulators.arm.ArmEmulator`: trapezoidal ramps, soft limits, step-loss check, watchdog),
+whose rotors turn the capstans of the arm behind it. The observation comes back the lab's way too: the tip
+(and the markers) from the tracker's UDP pose stream (float32 on the wire, the camera's noise and latency
+applied by the arm's camera model), the capstan angles from the controller's encoders in its STATE answer.
+
+One period of one world: the host writes the capstan targets, the clock runs the firmware's 1 ms main loop
+to the end of the period (the arm behind it steps when its period is due, holding the rotors' angles at
+that moment [choice: one plant step per control period, as the firmware samples the rotors]), then the host
+asks for the device's state (``read(refresh=True)``: one round trip) and takes the newest poses. So the
+command of period k leaves a round trip after the period starts, as a lab loop's would.
+
+Worlds are separate rigs, each with a clock of its own (separate arms in a lab). The clocks are simulated:
+a period takes as long as the host needs to compute it, and the firmware's watchdog sees the simulated
+time only, so planning never trips it. ``realtime=True`` also paces each period to the wall clock and
+counts the periods that overran (:attr:`EmulatedArmPlant.overruns`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from bridges.arm import ArmBridge, ArmConfig
+from bridges.emulators.arm import ArmDeviceConfig, ArmEmulator
+from bridges.errors import BridgeError, ConfigError, LinkLost
+from bridges.linkdouble import LinkDouble, LinkFaults, SimClock
+from bridges.pose import PoseSource
+
+__all__ = ["FIRMWARE_TICK_S", "EmulatedArmPlant", "LinkTiming"]
+
+FIRMWARE_TICK_S = 0.001
+"""Period of the emulated firmware's main loop [s]."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinkTiming:
+    """What the links between the host and one emulated arm impose.
+
+    Raises:
+        ConfigError: naming the field.
+    """
+
+    serial_latency_s: float = 0.001
+    """One-way latency of the USB serial link [s]: one full-speed USB frame [choice]."""
+    pose_latency_s: float = 0.0
+    """One-way latency of the tracker's UDP stream [s] (on top of the camera's own latency) [choice]."""
+
+    def __post_init__(self):
+        for name in ("serial_latency_s", "pose_latency_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not 0 <= v < 0.25:
+                raise ConfigError(f"{name} = {v!r} s must be a number in [0, 0.25) (below the 250 ms watchdog)")
+
+
+@dataclass
+class _Rig:
+    """One world: its clock, the two links, the emulated controller with its arm, and the host's bridge."""
+
+    clock: SimClock
+    link: LinkDouble
+    pose_link: LinkDouble
+    device: ArmEmulator
+    bridge: ArmBridge
+    t0: float = 0.0
+
+
+def _world_seed(seed: int, world: int) -> int:
+    return int(np.random.SeedSequence(seed, spawn_key=(world,)).generate_state(1)[0])
+
+
+class EmulatedArmPlant:
+    """A batch of softsim arms, each behind its emulated stepper controller and driven through the real
+    bridge code and wire protocol (module docstring).
+
+    Args:
+        config, world_count, device, control_dt, dt, camera, parameters, max_tip_speed, markers: as for
+            :class:`softsim.arm.plant.ArmPlant` (each world's arm is a one-world ``ArmPlant``;
+            ``parameters`` hold one value, or one per world, per entry).
+        seed: seed of the worlds' camera noise and boot ids (world w: ``SeedSequence(seed, spawn_key=(w,))``).
+        timing: link latencies.
+        realtime: pace each period to the wall clock.
+        host_config: the bridge's settings (line rate, limits); :class:`bridges.arm.ArmConfig` by default.
+        device_config: the emulated controller's settings; :class:`ArmDeviceConfig` by default.
+
+    Raises:
+        ValueError, ConfigError: on a bad argument (from the arm plant, the bridge or the emulator).
+    """
+
+    def __init__(
+        self,
+        config=None,
+        *,
+        world_count: int = 1,
+        device: str | None = "cpu",
+        seed: int = 0,
+        control_dt: float = 0.02,
+        dt: float | None = None,
+        camera=None,
+        parameters: dict | None = None,
+        max_tip_speed: float | None = None,
+        markers: Sequence[float] = (),
+        timing: LinkTiming | None = None,
+        realtime: bool = False,
+        host_config: ArmConfig | None = None,
+        device_config: ArmDeviceConfig | None = None,
+    ):
+        from softsim.arm.plant import MAX_TIP_SPEED
+
+        if isinstance(world_count, bool) or not isinstance(world_count, int) or world_count < 1:
+            raise ValueError(f"world_count = {world_count!r} must be an integer >= 1")
+        self._arm = dict(
+            config=config,
+            device=device,
+            control_dt=control_dt,
+            dt=dt,
+            camera=camera,
+            max_tip_speed=MAX_TIP_SPEED if max_tip_speed is None else max_tip_speed,
+            markers=tuple(markers),
+        )
+        self._parameters = {k: np.asarray(v) for k, v in (parameters or {}).items()}
+        for key, value in self._parameters.items():
+            if value.ndim and value.shape[0] not in (1, world_count):
+                rows = value.shape[0]
+                raise ValueError(f"parameters[{key!r}] has {rows} rows; give 1 or world_count = {world_count}")
+        self._world_count = world_count
+        self.seed = seed
+        self.timing = timing if timing is not None else LinkTiming()
+        self.realtime = bool(realtime)
+        self.host_config = host_config if host_config is not None else ArmConfig()
+        self.device_config = device_config
+        self.overruns = 0
+        """Periods that took longer than ``control_dt`` of wall time (``realtime`` only)."""
+        self.time = 0.0
+        self._steps = 0
+        self._rigs: list[_Rig] = []
+        self._closed_statistics: dict = {}
+        self._wall_t0 = 0.0
+        probe = self._arm_plant(0)
+        self.config, self.markers = probe.config, probe.markers
+        self.control_dt, self.obs_spec, self.act_spec = probe.control_dt, probe.obs_spec, probe.act_spec
+
+    @property
+    def dt(self) -> float:
+        """Control period [s]."""
+        return self.control_dt
+
+    @property
+    def world_count(self) -> int:
+        return self._world_count
+
+    @property
+    def devices(self) -> list[ArmEmulator]:
+        """The worlds' emulated controllers (their command and event logs), after :meth:`reset`."""
+        return [r.device for r in self._rigs]
+
+    @property
+    def bridges(self) -> list[ArmBridge]:
+        """The worlds' host bridges (their link statistics), after :meth:`reset`."""
+        return [r.bridge for r in self._rigs]
+
+    def reset(self, *, seed: int | None = None) -> np.ndarray:
+        """Connect every world afresh (handshake, CONFIG, homing, ARM), start each arm at rest, straight, and
+        return the first observation (world_count, 11 + 3 len(markers)).
+
+        Raises:
+            LinkLost, DeviceFault, ConfigError: from a world's bridge (the message names the world).
+        """
+        if seed is not None:
+            self.seed = seed
+        self.close()
+        self._rigs = [self._connect(w) for w in range(self._world_count)]
+        self.time, self._steps, self.overruns = 0.0, 0, 0
+        obs = np.stack([self._observe(r) for r in self._rigs])
+        self._wall_t0 = time.perf_counter()
+        return obs
+
+    def step(self, u) -> np.ndarray:
+        """Send capstan targets ``u`` (world_count, 4) [rad] through each world's bridge, run one control
+        period, and return the observation.
+
+        Raises:
+            ValueError: ``u`` has the wrong shape or a non-finite value.
+            LimitViolation: a target over the bridge's soft limits (named; nothing is clamped).
+            LinkLost, DeviceFault: from a world's bridge; FloatingPointError: from an arm behind a device.
+        """
+        if not self._rigs:
+            raise RuntimeError("step before reset")
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (self._world_count, 4):
+            raise ValueError(f"u has shape {u.shape}; expected ({self._world_count}, 4)")
+        if not np.isfinite(u).all():
+            raise ValueError("u holds a NaN or an infinity")
+        self._steps += 1
+        for rig, angles in zip(self._rigs, u, strict=True):
+            rig.bridge.move_to(angles)
+            # past the firmware tick at the period's end, where the arm behind the device steps
+            rig.clock.advance_to(rig.t0 + self._steps * self.control_dt + FIRMWARE_TICK_S / 2)
+        obs = np.stack([self._observe(r) for r in self._rigs])
+        self.time = self._steps * self.control_dt
+        if self.realtime:
+            late = time.perf_counter() - (self._wall_t0 + self.time)
+            if late > 0:
+                self.overruns += 1
+            else:
+                time.sleep(-late)
+        return obs
+
+    def node_positions(self) -> np.ndarray:
+        """Every world's node positions [m] (world_count, node_count, 3) (the truth behind the devices)."""
+        return np.concatenate([r.device.plant.node_positions() for r in self._rigs])
+
+    def tendon_tensions(self) -> np.ndarray:
+        """Every world's tendon tensions [N] (world_count, 4)."""
+        return np.concatenate([r.device.plant.tendon_tensions() for r in self._rigs])
+
+    def link_statistics(self) -> dict:
+        """Over every world: frames sent by the host, frames the devices refused, the mean and largest
+        round-trip time [s], and the devices' watchdog trips (after :meth:`close`: those of the last
+        connection)."""
+        if not self._rigs:
+            return dict(self._closed_statistics)
+        now = [r.clock.now for r in self._rigs]
+        stats = [r.bridge.stats.as_dict(t) for r, t in zip(self._rigs, now, strict=True)]
+        rtts = [r.bridge.stats.rtt_mean_s for r in self._rigs]
+        return {
+            "worlds": len(self._rigs),
+            "frames_sent": sum(int(s["frames_sent"]) for s in stats),
+            "device_rejected": sum(r.device.decoder.rejected_count for r in self._rigs),
+            "rtt_mean_s": float(np.mean(rtts)),
+            "rtt_max_s": max((float(s["rtt_max_s"]) for s in stats), default=math.nan),
+            "watchdog_trips": sum(int(r.device.watchdog_tripped) for r in self._rigs),
+        }
+
+    def close(self) -> None:
+        """Disconnect every world (the bridges shut down; the devices hold)."""
+        if self._rigs:
+            self._closed_statistics = self.link_statistics()
+        for rig in self._rigs:
+            with contextlib.suppress(BridgeError):  # a bridge that fails to disarm is FINALIZED anyway
+                rig.bridge.shutdown()
+            rig.device.close()
+        self._rigs = []
+
+    # ---- internals -------------------------------------------------------------------------------------
+    def _arm_plant(self, w: int):
+        from softsim.arm.plant import ArmPlant
+
+        parameters = {k: (v if v.ndim == 0 else v[w % v.shape[0]][None]) for k, v in self._parameters.items()}
+        return ArmPlant(world_count=1, seed=_world_seed(self.seed, w), parameters=parameters, **self._arm)
+
+    def _connect(self, w: int) -> _Rig:
+        clock = SimClock()
+        serial = LinkFaults(latency_s=self.timing.serial_latency_s, bytes_per_s=self.host_config.baudrate / 10)
+        world_seed = _world_seed(self.seed, w)
+        link = LinkDouble(clock, seed=world_seed, faults=serial, datagram=False)
+        pose_link = LinkDouble(clock, seed=world_seed + 1, faults=LinkFaults(latency_s=self.timing.pose_latency_s))
+        device = ArmEmulator(
+            link.device,
+            config=self.device_config,
+            clock=clock,
+            plant=self._arm_plant(w),
+            pose_transport=pose_link.device,
+            seed=world_seed,
+        )
+        device.hold_plant()  # the arm waits, straight, while the host connects and homes
+        clock.every(FIRMWARE_TICK_S, device.service)
+        pose = PoseSource(pose_link.host, markers=range(1, 1 + len(self.markers)), clock=clock)
+        bridge = ArmBridge(link.host, config=self.host_config, pose=pose, clock=clock, name=f"emulated arm {w}")
+        bridge.configure()
+        bridge.activate()
+        clock.advance_to(math.ceil(clock.now / FIRMWARE_TICK_S - 1e-9) * FIRMWARE_TICK_S)  # on a firmware tick
+        device.start_plant()
+        return _Rig(clock, link, pose_link, device, bridge, clock.now)
+
+    def _observe(self, rig: _Rig) -> np.ndarray:
+        """The host's observation: tip pose and markers from the stream, capstans from the encoders."""
+        state = rig.bridge.read(refresh=True)
+        samples = [rig.bridge.pose.fresh(m) for m in rig.bridge.pose.markers]
+        if any(s is None for s in samples):
+            raise LinkLost(f"{rig.bridge.name}: no fresh pose from the tracker for {rig.bridge.pose.max_age_s} s")
+        capstans = [state[f"capstan_{k}/encoder"] for k in range(4)]
+        tip = samples[0]
+        return np.array(
+            [*tip.position, *tip.orientation, *capstans, *(c for s in samples[1:] for c in s.position)],
+            dtype=np.float64,
+        )
