@@ -193,6 +193,7 @@ def run_arm_fatigue(
             settings=settings,
             seconds=seconds,
             device=device,
+            plant=plant,
             parameters_of=partial(fatigued_parameters, cycles=n, config=fatigue),
         )
         metrics[label] = arm_square.summarize(results[label], task)
@@ -221,6 +222,7 @@ def run_arm_fatigue(
         paper=PAPER,
         controllers=metrics,
         rollout_misses=sum(r["rollout_misses"] for r in results.values()),
+        links={label: arm_run.links(r) for label, r in results.items()} if plant == "emulator" else None,
     )
     for label in results:
         arm_square.plot_trajectories(

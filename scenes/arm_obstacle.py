@@ -330,6 +330,7 @@ def run_arm_obstacle(
         settings=settings,
         seconds=seconds,
         device=device,
+        plant=plant,
         layout=MARKER_LAYOUT,
     )
     metrics = summarize(result, task)
@@ -350,6 +351,7 @@ def run_arm_obstacle(
         paper=PAPER,
         controllers=metrics,
         rollout_misses=result["rollout_misses"],
+        links=arm_run.links(result),
     )
     plot_top_view(result, task, out / "top_view.png")
     plot_safety_over_time(result, task, out / "safety.png")

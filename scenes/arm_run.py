@@ -9,16 +9,13 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from scenes import shipped
-from scenes.arm_trials import CONTROLLERS
+from scenes.arm_trials import CONTROLLERS, PLANTS
 from scenes.shipped import default_cache_dir
 from scenes.trials import check_count, check_seed, default_processes
 from softsim.params import check_positive
 from softsim.paths import input_file, output_dir, output_file
 
-__all__ = ["PLANTS", "RunPlan", "plan_run", "report_head", "resolve_model", "start", "write_report"]
-
-PLANTS = ("sim",)
-"""Plants the arm scenes run on: ``sim`` is the Warp arm (``softsim.arm.plant.ArmPlant``)."""
+__all__ = ["PLANTS", "RunPlan", "links", "plan_run", "report_head", "resolve_model", "start", "write_report"]
 
 
 @dataclass(frozen=True)
@@ -116,10 +113,20 @@ def start(
     return replace(plan, model_path=model_path, source=source, model_s=time.perf_counter() - plan.started)
 
 
-def write_report(plan: RunPlan, *, seconds: float, configs: dict, eps, **entries) -> dict:
+def links(result: dict) -> dict | None:
+    """Each controller's link statistics of a run on the emulator (``{controller: stats}``), else None."""
+    found = {name: g["link"] for name, g in result["groups"].items() if "link" in g}
+    return found or None
+
+
+def write_report(plan: RunPlan, *, seconds: float, configs: dict, eps, links=None, **entries) -> dict:
     """Write ``metrics.json`` (scenes.report) with :func:`report_head`'s entries, the scene's ``entries``, the
-    model's time and the wall time; return what was written."""
+    link statistics of an emulator run (``links``, omitted when None), the model's time and the wall time;
+    return what was written."""
     from scenes import report
+
+    if links is not None:
+        entries["links"] = links
 
     head = report_head(
         plan,

@@ -62,7 +62,8 @@ __all__ = [
 ]
 
 PLANTS = arm_run.PLANTS
-"""Plants the scene runs on: ``sim`` is the Warp arm (``softsim.arm.plant.ArmPlant``)."""
+"""Plants the scene runs on (:data:`scenes.arm_trials.PLANTS`: the Warp arm, or the arm behind its emulated
+controller and the bridge)."""
 
 CONTROLLERS = ("sbmpc-cbf", "no-cbf", "pid")
 """The controllers compared, in table order: ours, ours without the CBF, PID (scenes.arm_trials.CONTROLLERS)."""
@@ -499,6 +500,7 @@ def run_arm_square(
         controllers=controllers,
         seconds=seconds,
         device=device,
+        plant=plant,
     )
     if record:
         from softsim.viz import ArmRecorder
@@ -519,6 +521,7 @@ def run_arm_square(
         paper=PAPER,
         controllers=metrics,
         rollout_misses=result["rollout_misses"],
+        links=arm_run.links(result),
     )
     plot_tsf(metrics, result, task, out / "tsf_boxplot.png")
     plot_trajectories(result, task, out / "trajectories.png")

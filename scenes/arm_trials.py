@@ -1,11 +1,12 @@
 """The arm scenes' trials: the arm's plants under the sampling controllers and the PID, batched over trials.
 
 Every arm scene runs the same pieces, for its own task (a reference for the tip's (x, y) per period and a
-safe set on it): one :class:`softsim.arm.plant.ArmPlant` batch per controller (a world per trial, the same
-draws for every controller), the camera's tip through :class:`control.observer.AlphaBetaObserver`, each
-sampling group's candidates of every trial through one Neural ODE call per period
-(:class:`control.shared_rollout.SharedRollout`), and the controllers acting through the bending command
-of :func:`tendon_directions`. docs/scenes.md describes the pieces and the measurements behind them.
+safe set on it): one batch of plants per controller (a world per trial, the same draws for every
+controller; the Warp arm, or each arm behind its emulated controller and the bridge, :data:`PLANTS`), the
+camera's tip through :class:`control.observer.AlphaBetaObserver`, each sampling group's candidates of every
+trial through one Neural ODE call per period (:class:`control.shared_rollout.SharedRollout`), and the
+controllers acting through the bending command of :func:`tendon_directions`. docs/scenes.md describes the
+pieces and the measurements behind them.
 
 A task is any object with ``control_dt`` [s], ``step_count(seconds)``, ``reference(t)`` ((..., 2) [m])
 and ``safe_set()`` (a :class:`control.safety.SafeSet` on the state, called with the control-period
@@ -39,6 +40,7 @@ __all__ = [
     "ACTION_DIM",
     "BEND_DIM",
     "CONTROLLERS",
+    "PLANTS",
     "STATE_DIM",
     "bend_limit",
     "simulate",
@@ -51,6 +53,11 @@ __all__ = [
 STATE_DIM = len(arm_datagen.STATE_NAMES)  # 10: tip position, tip velocity, capstan angles
 ACTION_DIM = TENDON_COUNT  # the model's inputs: the four capstan commands
 BEND_DIM = 2  # the controllers' inputs: the bending command (x, y), see tendon_directions
+
+PLANTS = ("sim", "emulator")
+"""What the trials run on: ``sim``, the Warp arm (:class:`softsim.arm.plant.ArmPlant`); ``emulator``, each arm
+behind its emulated stepper controller, driven through the bridge's wire protocol
+(:class:`bridges.arm_plant.EmulatedArmPlant`)."""
 
 CONTROLLERS = {"sbmpc-cbf": "cbf", "cbf-fixed": "cbf-fixed", "no-cbf": "none", "pid": "pid"}
 """The controllers the arm scenes compare, by name: the generic controller (SBMPC, adaptive CBF,
@@ -83,6 +90,17 @@ def tendon_directions(arm: RodArmConfig) -> np.ndarray:
 def bend_limit(directions: np.ndarray, common: float) -> float:
     """Largest |v_x|, |v_y| [rad] for which every capstan command ``D v + common`` stays in the training box."""
     return (arm_datagen.COMMAND_LIMIT - common) / float(np.abs(directions).sum(axis=1).max())
+
+
+def _make_plant(kind: str, trial_config: TrialConfig, arm: RodArmConfig, **options):
+    """One controller's batch of plants, a world per trial (:data:`PLANTS`)."""
+    if kind == "emulator":
+        from bridges.arm_plant import EmulatedArmPlant, LinkTiming
+
+        return EmulatedArmPlant(arm, timing=LinkTiming(serial_latency_s=trial_config.link_latency), **options)
+    from softsim.arm.plant import ArmPlant
+
+    return ArmPlant(arm, **options)
 
 
 def _torch_device(device: str) -> torch.device:
@@ -157,7 +175,7 @@ class _ArmGroup(Group):
         if self.node_metric is not None:
             self.asf.append(np.asarray(self.node_metric(self.plant.node_positions().astype(np.float64))))
         if self.frames is not None:
-            self.frames.append((self.plant.node_positions()[0], self.plant.state.tendon_tension.numpy()[0]))
+            self.frames.append((self.plant.node_positions()[0], self.plant.tendon_tensions()[0]))
 
     def keep(self, spent, intervened, fallback, err, mismatch, predicted, degraded) -> None:
         """Keep one period's per-trial controller records."""
@@ -175,7 +193,10 @@ class _ArmGroup(Group):
         names += ("prediction_error", "mismatch", "predicted", "degraded")
         if self.node_metric is not None:
             names += ("asf",)
-        return {name: np.stack(getattr(self, name), axis=1) for name in names}
+        records = {name: np.stack(getattr(self, name), axis=1) for name in names}
+        if hasattr(self.plant, "link_statistics"):
+            records["link"] = self.plant.link_statistics()
+        return records
 
 
 class _PIDGroup(_ArmGroup):
@@ -308,6 +329,7 @@ def simulate(
     name: str = "arm",
     parameters_of=None,
     layout: ArmLayout = TIP_LAYOUT,
+    plant: str = "sim",
 ) -> dict:
     """Run ``trials`` trials of every controller in ``controllers`` on ``task``; return the per-period records.
 
@@ -326,6 +348,9 @@ def simulate(
         progress: show a progress bar (labelled ``name``).
         parameters_of: optional ``parameters_of(drawn) -> parameters``, applied to each trial's drawn arm
             parameters (e.g. the arm after N fatigue cycles); a module-level function, for the lanes.
+        layout: what the camera tracks (the tip, or the tip and markers) and the model's state map.
+        plant: one of :data:`PLANTS`: ``"sim"`` steps the arms directly, ``"emulator"`` drives each
+            through its emulated stepper controller and the bridge's wire protocol.
 
     Returns:
         ``{"parameters": [per trial], "steps": T, "reference": (T + 1, 2), "eps": tip bound or None,
@@ -333,14 +358,16 @@ def simulate(
         over (trial, period): ``tip`` and ``observed`` (W, T + 1, 3) (true and camera tip [m]),
         ``commands`` (W, T, 4) [rad], ``tsf`` (W, T + 1) (the safe set's ``h`` of the true tip [m]),
         ``intervened``, ``fallback`` and ``degraded`` (W, T), ``step_s`` (W, T) [s], ``prediction_error``
-        and ``mismatch`` (W, T) [m], ``predicted`` (W, T, H, 2) (the chosen candidate's tip (x, y) [m]).
+        and ``mismatch`` (W, T) [m], ``predicted`` (W, T, H, 2) (the chosen candidate's tip (x, y) [m]);
+        on the emulator also ``link`` (:meth:`bridges.arm_plant.EmulatedArmPlant.link_statistics`).
 
     Raises:
         ValueError: on a bad argument or a model that does not fit the arm or the task.
     """
-    from softsim.arm.plant import ArmPlant
     from softsim.device import resolve_device
 
+    if plant not in PLANTS:
+        raise ValueError(f"plant = {plant!r} is not one of {PLANTS}")
     trial_config = trial_config or TrialConfig()
     settings = settings or ControllerConfig()
     arm = arm or arm_datagen.CONFIG
@@ -416,7 +443,9 @@ def simulate(
     frames = [] if keep_frames else None
     groups: list[_ArmGroup] = []
     for name_ in controllers:
-        plant = ArmPlant(
+        batch = _make_plant(
+            plant,
+            trial_config,
             arm,
             world_count=trials,
             device=device,
@@ -431,7 +460,7 @@ def simulate(
         if CONTROLLERS[name_] == "pid":
             group = _PIDGroup(
                 name_,
-                plant,
+                batch,
                 tube,
                 frames=kept,
                 node_metric=node_metric,
@@ -459,7 +488,7 @@ def simulate(
             ]
             group = _SamplingGroup(
                 name_,
-                plant,
+                batch,
                 tube,
                 frames=kept,
                 node_metric=node_metric,
@@ -479,7 +508,12 @@ def simulate(
             if hasattr(cost, "set_step"):
                 cost.set_step(k)
 
-    run_periods(groups, steps, device=device, name=name, progress=progress, before=before)
+    try:
+        run_periods(groups, steps, device=device, name=name, progress=progress, before=before)
+    finally:
+        for g in groups:
+            if hasattr(g.plant, "close"):
+                g.plant.close()  # the emulator's links
     result = {
         "parameters": parameters,
         "steps": steps,

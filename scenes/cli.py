@@ -29,7 +29,12 @@ def _scene_parser(scenes, name: str, *, help: str, description: str) -> argparse
     p.add_argument("--trials", type=int, default=10, help="number of trials (default 10, as in the paper)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--device", default=None, help="Warp device: cpu, cuda, cuda:N (default $SOFTSIM_DEVICE or best)")
-    p.add_argument("--plant", default="sim", help="plant: sim (the simulated robot; default)")
+    p.add_argument(
+        "--plant",
+        default="sim",
+        help="plant: sim (the simulated robot; default) or emulator (each robot behind its emulated firmware, "
+        "driven through the bridge's wire protocol on a simulated clock)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the trials' draws (default 0)")
     p.add_argument(
         "--cache-dir", default=None, help="model cache directory (default $SOFTSIM_CACHE, else ~/.cache/softsim)"
@@ -112,6 +117,12 @@ def _add_arm_options(p) -> None:
     p.add_argument("--camera-latency", type=float, default=None, help="camera latency [s] (default 0; the lab's 0.04)")
     p.add_argument("--camera-noise", type=float, default=None, help="camera noise per axis [m] (default 0.001)")
     p.add_argument("--spread", type=float, default=None, help="arms drawn within +-spread of nominal (default 0.10)")
+    p.add_argument(
+        "--link-latency",
+        type=float,
+        default=None,
+        help="one-way latency of each emulated controller's serial link [s] (--plant emulator; default 0.001)",
+    )
 
 
 def _arm_configs(args) -> dict:
@@ -119,7 +130,7 @@ def _arm_configs(args) -> dict:
 
     return {
         "settings": ControllerConfig(**_given(args, "fallback_tolerance", "cbf_form", "check_horizon", "fallback")),
-        "trial_config": TrialConfig(**_given(args, "camera_latency", "camera_noise", "spread")),
+        "trial_config": TrialConfig(**_given(args, "camera_latency", "camera_noise", "spread", "link_latency")),
     }
 
 

@@ -270,7 +270,7 @@ def test_controllers_spread_over_processes_give_the_same_records(cache):
     [
         ({"trials": 0}, "trials = 0 must be an integer >= 1"),
         ({"trials": 2.5}, "trials = 2.5"),
-        ({"plant": "hardware"}, "plant = 'hardware' is not one of the plants this scene runs on: sim"),
+        ({"plant": "hardware"}, "plant = 'hardware' is not one of the plants this scene runs on: sim, emulator"),
         ({"seed": -1}, "seed = -1"),
         ({"seconds": 0.0}, "seconds"),
         ({"processes": 0}, "processes = 0 must be an integer >= 1"),
@@ -288,8 +288,8 @@ def test_cli_reports_bad_arguments(tmp_path, capsys):
 
     assert main(["run", "arm-square", "--trials", "0", "--out", str(tmp_path)]) == 2
     assert "trials = 0 must be an integer >= 1" in capsys.readouterr().err
-    assert main(["run", "arm-square", "--plant", "emulator", "--out", str(tmp_path)]) == 2
-    assert "plant = 'emulator'" in capsys.readouterr().err
+    assert main(["run", "arm-square", "--plant", "hardware", "--out", str(tmp_path)]) == 2
+    assert "plant = 'hardware'" in capsys.readouterr().err
     assert main(["run", "arm-square", "--tube-radius", "0", "--out", str(tmp_path)]) == 2
     assert "tube_radius" in capsys.readouterr().err
     assert main(["run", "arm-square", "--fallback-tolerance", "-1", "--out", str(tmp_path)]) == 2
