@@ -36,6 +36,9 @@ class TrialConfig:
     link_latency: float = 0.001
     """One-way latency of the serial link to each emulated controller [s] (plant ``emulator`` only,
     bridges.arm_plant.LinkTiming; up to 0.2 s, below the 250 ms watchdog): one full-speed USB frame. [choice]"""
+    realtime: bool = False
+    """Pace each control period to the wall clock (plant ``emulator`` only; otherwise as fast as the host
+    computes, on the emulator's simulated clock)."""
     solver_dt_fraction: float = 0.85
     """Solver step of the plants as a fraction of the rod's critical step (RodArmConfig.critical_dt;
     accepted up to 0.9): 144 substeps per control period instead of the default 0.5's 244. Over 6 s of
@@ -48,6 +51,8 @@ class TrialConfig:
         check_nonnegative("camera_noise", self.camera_noise, "m")
         check_nonnegative("camera_latency", self.camera_latency, "s")
         check_scalar("link_latency", self.link_latency, "s", low=0.0, high=0.2)
+        if not isinstance(self.realtime, bool):
+            raise ValueError(f"realtime = {self.realtime!r} must be True or False")
         check_scalar("solver_dt_fraction", self.solver_dt_fraction, "1", low=0.0, high=0.9, low_open=True)
 
 

@@ -97,7 +97,8 @@ def _make_plant(kind: str, trial_config: TrialConfig, arm: RodArmConfig, **optio
     if kind == "emulator":
         from bridges.arm_plant import EmulatedArmPlant, LinkTiming
 
-        return EmulatedArmPlant(arm, timing=LinkTiming(serial_latency_s=trial_config.link_latency), **options)
+        timing = LinkTiming(serial_latency_s=trial_config.link_latency)
+        return EmulatedArmPlant(arm, timing=timing, realtime=trial_config.realtime, **options)
     from softsim.arm.plant import ArmPlant
 
     return ArmPlant(arm, **options)
@@ -369,6 +370,8 @@ def simulate(
     if plant not in PLANTS:
         raise ValueError(f"plant = {plant!r} is not one of {PLANTS}")
     trial_config = trial_config or TrialConfig()
+    if trial_config.realtime and plant != "emulator":
+        raise ValueError("realtime pacing needs the emulator plant (plant = 'emulator')")
     settings = settings or ControllerConfig()
     arm = arm or arm_datagen.CONFIG
     check_count("trials", trials)

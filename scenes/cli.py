@@ -123,6 +123,12 @@ def _add_arm_options(p) -> None:
         default=None,
         help="one-way latency of each emulated controller's serial link [s] (--plant emulator; default 0.001)",
     )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        default=None,
+        help="pace each control period to the wall clock (--plant emulator; default: as fast as it computes)",
+    )
 
 
 def _arm_configs(args) -> dict:
@@ -130,7 +136,9 @@ def _arm_configs(args) -> dict:
 
     return {
         "settings": ControllerConfig(**_given(args, "fallback_tolerance", "cbf_form", "check_horizon", "fallback")),
-        "trial_config": TrialConfig(**_given(args, "camera_latency", "camera_noise", "spread", "link_latency")),
+        "trial_config": TrialConfig(
+            **_given(args, "camera_latency", "camera_noise", "spread", "link_latency", "realtime")
+        ),
     }
 
 

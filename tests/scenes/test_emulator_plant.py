@@ -90,3 +90,15 @@ def test_a_link_latency_the_watchdog_would_not_survive_is_refused(tmp_path, caps
     argv = ["run", "arm-square", "--plant", "emulator", "--link-latency", "0.3", "--out", str(tmp_path)]
     assert main(argv) == 2
     assert "link_latency" in capsys.readouterr().err
+
+
+def test_realtime_paces_the_trial_to_the_wall_clock_and_needs_the_emulator(tmp_path, capsys, one_thread):
+    import time
+
+    argv = ["run", "arm-square", "--trials", "1", "--seconds", "1", "--processes", "1", "--no-recording"]
+    assert main([*argv, "--realtime", "--out", str(tmp_path / "sim"), "--device", "cpu"]) == 2
+    assert "realtime pacing needs the emulator plant" in capsys.readouterr().err
+    start = time.perf_counter()
+    assert main([*argv, "--plant", "emulator", "--realtime", "--out", str(tmp_path / "emu"), "--device", "cpu"]) == 0
+    assert time.perf_counter() - start >= 1.0
+    assert json.loads((tmp_path / "emu" / "metrics.json").read_text())["trial_config"]["realtime"] is True
