@@ -40,8 +40,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from node_rollout import tile_label, tile_setting  # noqa: E402 (beside this script)
 
 from control.controller import CUDAGraphRollout, GenericController  # noqa: E402
+from control.costs import QuadraticCost  # noqa: E402
 from control.safety import AdaptiveCBF, OutsideSpheres, StateBox  # noqa: E402
-from control.sbmpc import SBMPC, QuadraticCost  # noqa: E402
+from control.sbmpc import SBMPC  # noqa: E402
 from control.tile_rollout import TileRollout  # noqa: E402
 
 STATE_DIM, ACTION_DIM = 10, 4  # arm-like dimensions

@@ -31,7 +31,7 @@ class SoftSetPenalty:
     ``set_reference`` are the wrapped cost's. Use it as the ``cost`` of :class:`control.sbmpc.SBMPC`.
 
     Args:
-        cost: the task cost (e.g. :class:`control.sbmpc.QuadraticCost`).
+        cost: the task cost (e.g. :class:`control.costs.QuadraticCost`).
         safe_set: the soft set (a state-domain :class:`control.safety.SafeSet`, ``h >= 0`` inside).
         weight: ``w`` >= 0 [cost units per h unit^2].
         margin: ``m`` >= 0 [h units]: the penalty starts this far inside the boundary (0: at the boundary).

@@ -24,9 +24,10 @@ import torch
 
 from control.baselines import PID, PassThroughFilter
 from control.controller import GenericController
+from control.costs import QuadraticCost
 from control.paper_cbf import PaperCBF
 from control.safety import AdaptiveCBF
-from control.sbmpc import SBMPC, QuadraticCost
+from control.sbmpc import SBMPC
 from control.shared_rollout import DrawnSampler, SharedRollout
 from control.soft_sets import SoftSetPenalty
 from scenes.arm_layout import TIP_LAYOUT, ArmLayout, tip_eps

@@ -11,9 +11,10 @@ import torch
 
 from control.baselines import PID, LinearModel, PassThroughFilter
 from control.controller import CUDAGraphRollout, GenericController
+from control.costs import QuadraticCost
 from control.mapping import ReciprocalMapping
 from control.safety import AdaptiveCBF, OutsideCircles
-from control.sbmpc import SBMPC, QuadraticCost
+from control.sbmpc import SBMPC
 
 DT = 0.1  # control period [s]
 H = 15

@@ -17,8 +17,9 @@ import torch
 from control.baselines import LinearModel
 from control.conformal import calibrate
 from control.controller import GenericController
+from control.costs import QuadraticCost
 from control.safety import AdaptiveCBF, OutsideCircles
-from control.sbmpc import SBMPC, QuadraticCost
+from control.sbmpc import SBMPC
 
 D64 = torch.float64
 DT, SIGMA, GAMMA, ALPHA = 0.1, 0.02, 0.3, 0.1

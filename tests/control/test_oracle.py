@@ -7,9 +7,10 @@ import pytest
 import torch
 
 from control.controller import GenericController
+from control.costs import QuadraticCost
 from control.dynamics import DynamicsModel
 from control.oracle import ArmOracle
-from control.sbmpc import SBMPC, QuadraticCost
+from control.sbmpc import SBMPC
 from softsim.arm.datagen import CONTROL_DT, arm_state
 from softsim.arm.observe import observe
 from softsim.arm.plant import ArmPlant

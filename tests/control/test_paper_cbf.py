@@ -14,9 +14,10 @@ from hypothesis import strategies as st
 
 from control.baselines import LinearModel
 from control.controller import GenericController
+from control.costs import QuadraticCost
 from control.paper_cbf import PaperCBF
 from control.safety import AdaptiveCBF, OutsideCircles, StateBox
-from control.sbmpc import SBMPC, QuadraticCost
+from control.sbmpc import SBMPC
 
 D64 = torch.float64
 RADIUS = 0.5

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from control.baselines import LinearModel, PassThroughFilter
 from control.controller import GenericController
+from control.costs import QuadraticCost
 from control.safety import (
     AdaptiveCBF,
     InputBox,
@@ -22,7 +23,7 @@ from control.safety import (
     StateBox,
     Tube,
 )
-from control.sbmpc import SBMPC, QuadraticCost
+from control.sbmpc import SBMPC
 
 D64 = torch.float64
 

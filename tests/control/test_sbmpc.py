@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from control.baselines import LinearModel
-from control.sbmpc import SBMPC, CategoricalAction, FunctionCost, QuadraticCost
+from control.costs import FunctionCost, QuadraticCost
+from control.sbmpc import SBMPC, CategoricalAction
 
 DT = 0.1  # control period [s] of every test system here
 

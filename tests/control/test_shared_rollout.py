@@ -8,7 +8,8 @@ import torch
 
 from control.baselines import LinearModel
 from control.controller import GenericController
-from control.sbmpc import SBMPC, QuadraticCost
+from control.costs import QuadraticCost
+from control.sbmpc import SBMPC
 from control.shared_rollout import DrawnSampler, SharedRollout
 
 

@@ -11,8 +11,9 @@ import torch
 
 from control.baselines import LinearModel
 from control.controller import GenericController
+from control.costs import QuadraticCost
 from control.safety import AdaptiveCBF, OutsideCircles, Tube
-from control.sbmpc import SBMPC, QuadraticCost
+from control.sbmpc import SBMPC
 from control.soft_sets import SoftSetPenalty
 
 D64 = torch.float64
