@@ -1,7 +1,7 @@
 """Stimulator fuzz: correctly signed commands with random fields, straight at the device side (no host
 checks), and not one over-limit train reaches the emulated chip.
 
-The count is 1e5 commands (the issue asks 1e6; set SOFTSIM_BACKPACK_FUZZ_COUNT=1000000 to run that,
+The count is 1e5 commands in CI (the issue asks 1e6; SOFTSIM_BACKPACK_FUZZ_COUNT=1000000 runs that,
 about ten times as long)."""
 
 from __future__ import annotations
@@ -138,3 +138,4 @@ def test_fuzz_signed_commands_execute_no_over_limit_train():
     assert {"unsigned", "bad_tag", "stale_nonce", "replayed"}.isdisjoint(verdicts)
     ends = Counter(t.end_reason for t in device.delivered)
     assert set(ends) <= {"completed", "stop"} and ends["stop"] > 0
+    print(f"\n{COUNT} commands: {accepted_trains} trains delivered, 0 over a limit; verdicts: {dict(verdicts)}")
