@@ -38,110 +38,36 @@ from __future__ import annotations
 import bisect
 import itertools
 import json
-import math
 import os
 import uuid
-import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from softsim.params import check_positive, check_scalar
+from softsim.dataset_records import (
+    CRC_NAMES,
+    SOURCES,
+    DatasetError,
+    Episode,
+    check_episode,
+    crc32_of,
+    one_line,
+    spec_from_json,
+    spec_to_json,
+    valid_crc,
+)
 from softsim.spec import Spec
 
 SCHEMA_VERSION = 1
 """Version of the layout above; a store of another version is refused on open."""
 
-SOURCES = ("sim", "real")
-"""Where an episode comes from: the simulator or a physical robot (through a bridge)."""
-
 _ROOT_KEY = "softsim_dataset"
 _INDEX_NAME = "index.json"
 _RECORD_KEYS = frozenset({"end", "source", "robot", "dt", "parameters", "seed", "software_version"})
 _CRC_KEY = "crc32"  # optional record key (absent in stores written before it): array name -> CRC-32
-_CRC_NAMES = ("obs", "act", "t")  # the arrays under data/ that every record's checksums cover
-_DATA = tuple(f"data/{name}" for name in _CRC_NAMES)
+_DATA = tuple(f"data/{name}" for name in CRC_NAMES)
 _CHUNK_ROWS = 4096  # rows per chunk: 4096 x 16 float32 = 256 KiB, a good size for local disks
-
-
-class DatasetError(ValueError):
-    """A store that cannot be used: missing, of another schema version or layout, or corrupt."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class Episode:
-    """One trajectory read back from a store.
-
-    Attributes:
-        index: position of the episode in the store it was read from.
-        obs: observations, shape (T, obs_dim), in the units of the store's observation spec.
-        act: actions, shape (T, act_dim); ``act[k]`` is applied from ``t[k]`` to ``t[k + 1]``.
-        t: time since the start of the episode [s], shape (T,).
-        source: ``"sim"`` or ``"real"``.
-        robot: robot name, equal to the store's.
-        dt: control period [s].
-        parameters: physical parameters of this episode (domain randomisation draws), name -> value.
-        seed: seed that produced the episode, or ``None`` (recordings of a real robot).
-        software_version: ``softsim.__version__`` of the writer.
-    """
-
-    index: int
-    obs: np.ndarray = field(repr=False)
-    act: np.ndarray = field(repr=False)
-    t: np.ndarray = field(repr=False)
-    source: str
-    robot: str
-    dt: float
-    parameters: dict[str, float] = field(default_factory=dict)
-    seed: int | None = None
-    software_version: str = ""
-
-    def __len__(self) -> int:
-        return int(self.t.shape[0])
-
-
-def _spec_to_json(spec: Spec) -> dict:
-    # JSON has no infinity: unbounded components are stored as the strings "inf" / "-inf".
-    def enc(values):
-        return [float(v) if math.isfinite(v) else str(float(v)) for v in values]
-
-    return {
-        "names": list(spec.names),
-        "units": list(spec.units),
-        "low": enc(spec.low),
-        "high": enc(spec.high),
-    }
-
-
-def _spec_from_json(d, what: str) -> Spec:
-    try:
-        return Spec(
-            names=tuple(str(n) for n in d["names"]),
-            units=tuple(str(u) for u in d["units"]),
-            low=tuple(float(v) for v in d["low"]),
-            high=tuple(float(v) for v in d["high"]),
-        )
-    except (KeyError, TypeError, ValueError) as err:
-        raise DatasetError(f"{what} in the store's attributes is unreadable: {err}") from None
-
-
-def _crc32(rows: np.ndarray) -> int:
-    """CRC-32 of an array's bytes as stored: C order, little-endian, in the array's own dtype."""
-    return zlib.crc32(np.ascontiguousarray(rows, dtype=rows.dtype.newbyteorder("<")))
-
-
-def _valid_crc(crc) -> bool:
-    return (
-        isinstance(crc, dict)
-        and crc.keys() == set(_CRC_NAMES)
-        and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**32 for v in crc.values())
-    )
-
-
-def _one_line(err: BaseException) -> str:
-    return " ".join(f"{type(err).__name__}: {err}".split())
 
 
 def _chunk_shape(arr, path: Path, name: str) -> tuple[int, ...]:
@@ -160,44 +86,6 @@ def _chunk_coords(shape: tuple[int, ...], chunks: tuple[int, ...], lo: int, hi: 
     ranges = [range(lo // chunks[0], (hi - 1) // chunks[0] + 1)]
     ranges += [range(-(-n // c)) for n, c in zip(shape[1:], chunks[1:], strict=True)]
     return itertools.product(*ranges)
-
-
-def _check_episode(store: DatasetStore, obs, act, t, source, dt, parameters, seed, software_version=None) -> dict:
-    """Validate one episode and return its metadata record (without ``end``)."""
-    obs = store.obs_spec.check(obs, "obs")
-    act = store.act_spec.check(act, "act")
-    t = np.asarray(t, dtype=np.float64)
-    if obs.ndim != 2 or act.ndim != 2 or t.ndim != 1:
-        raise ValueError(
-            f"obs, act, t must have shapes (T, obs_dim), (T, act_dim), (T,); got {obs.shape}, {act.shape}, {t.shape}"
-        )
-    n = t.shape[0]
-    if n < 1 or obs.shape[0] != n or act.shape[0] != n:
-        raise ValueError(
-            f"obs, act and t must have the same number T >= 1 of rows; got {obs.shape[0]}, {act.shape[0]}, {n}"
-        )
-    if not np.isfinite(t).all() or (np.diff(t) <= 0).any():
-        raise ValueError("t must be finite and strictly increasing [s]")
-    if source not in SOURCES:
-        raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
-    dt_f = check_positive("dt", dt, "s")
-    params = {str(name): check_scalar(f"parameters[{name!r}]", value, "") for name, value in dict(parameters).items()}
-    if seed is not None:
-        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-            raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
-        seed = int(seed)
-    if software_version is None:
-        from softsim import __version__ as software_version
-
-    meta = {
-        "source": source,
-        "robot": store.robot,
-        "dt": dt_f,
-        "parameters": params,
-        "seed": seed,
-        "software_version": str(software_version),
-    }
-    return {"arrays": (obs, act, t), "meta": meta}
 
 
 class DatasetStore:
@@ -263,8 +151,8 @@ class DatasetStore:
         root.attrs[_ROOT_KEY] = {
             "schema_version": SCHEMA_VERSION,
             "robot": robot,
-            "obs_spec": _spec_to_json(obs_spec),
-            "act_spec": _spec_to_json(act_spec),
+            "obs_spec": spec_to_json(obs_spec),
+            "act_spec": spec_to_json(act_spec),
             "created_with": __version__,
         }
         return store
@@ -304,8 +192,8 @@ class DatasetStore:
         robot = info.get("robot")
         if not isinstance(robot, str) or not robot:
             raise DatasetError(f"{path}: robot name missing from the store's attributes")
-        obs_spec = _spec_from_json(info.get("obs_spec"), "obs_spec")
-        act_spec = _spec_from_json(info.get("act_spec"), "act_spec")
+        obs_spec = spec_from_json(info.get("obs_spec"), "obs_spec")
+        act_spec = spec_from_json(info.get("act_spec"), "act_spec")
         try:
             arrays = {name: root[name] for name in ("data/obs", "data/act", "data/t", "meta/episode_ends")}
         except (KeyError, NodeNotFoundError, ValueError, OSError) as err:
@@ -337,7 +225,7 @@ class DatasetStore:
         for r in records:
             if r.get("robot") != robot or r.get("source") not in SOURCES:
                 raise DatasetError(f"{path}: corrupt episode record {r}")
-            if _CRC_KEY in r and not _valid_crc(r[_CRC_KEY]):
+            if _CRC_KEY in r and not valid_crc(r[_CRC_KEY]):
                 raise DatasetError(f"{path}: corrupt checksums in episode record {r}")
         store = cls(root, path, robot, obs_spec, act_spec, records)
         store._check_chunks()
@@ -428,10 +316,10 @@ class DatasetStore:
                 except Exception as chunk_err:
                     label = self._chunk_label(name, arr, chunks, coords)
                     raise DatasetError(
-                        f"{self.path}: {label} cannot be decoded ({_one_line(chunk_err)}); the store is corrupt"
+                        f"{self.path}: {label} cannot be decoded ({one_line(chunk_err)}); the store is corrupt"
                     ) from chunk_err
             raise DatasetError(
-                f"{self.path}: {name} rows {lo} to {hi - 1} cannot be read ({_one_line(err)}); the store is corrupt"
+                f"{self.path}: {name} rows {lo} to {hi - 1} cannot be read ({one_line(err)}); the store is corrupt"
             ) from err
 
     # ------------------------------------------------------------------ writing
@@ -468,7 +356,7 @@ class DatasetStore:
         if self._group.read_only:
             raise DatasetError(f"{self.path} was opened read-only")
         checked = [
-            _check_episode(
+            check_episode(
                 self,
                 e["obs"],
                 e["act"],
@@ -508,7 +396,7 @@ class DatasetStore:
             ends_arr.resize((n + len(checked),))
             ends_arr[n:] = ends
         records = self._records + [
-            {"end": int(e), **c["meta"], _CRC_KEY: {name: _crc32(x) for name, x in zip(_CRC_NAMES, s, strict=True)}}
+            {"end": int(e), **c["meta"], _CRC_KEY: {name: crc32_of(x) for name, x in zip(CRC_NAMES, s, strict=True)}}
             for e, c, s in zip(ends, checked, stored, strict=True)
         ]
         old, self._records = self._records, records
@@ -623,8 +511,8 @@ class DatasetStore:
             obs, act, t = (x[a:b] for x in arrays)
         crc = r.get(_CRC_KEY)
         if crc is not None:  # None: written before checksums; the chunk check on open is all there is
-            for name, key, rows in zip(_DATA, _CRC_NAMES, (obs, act, t), strict=True):
-                got = _crc32(rows)
+            for name, key, rows in zip(_DATA, CRC_NAMES, (obs, act, t), strict=True):
+                got = crc32_of(rows)
                 if got != crc[key]:
                     raise DatasetError(
                         f"{self.path}: episode {i}: {name} rows {a} to {b - 1} do not match their checksum "
