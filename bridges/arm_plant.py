@@ -77,6 +77,10 @@ class _Rig:
     t0: float = 0.0
 
 
+_ARM_DEFAULT = object()
+"""``max_tip_speed`` not given: the arm plant's default (``softsim.arm.plant.MAX_TIP_SPEED``)."""
+
+
 def _world_seed(seed: int, world: int) -> int:
     return int(np.random.SeedSequence(seed, spawn_key=(world,)).generate_state(1)[0])
 
@@ -88,7 +92,8 @@ class EmulatedArmPlant:
     Args:
         config, world_count, device, control_dt, dt, camera, parameters, max_tip_speed, markers: as for
             :class:`softsim.arm.plant.ArmPlant` (each world's arm is a one-world ``ArmPlant``;
-            ``parameters`` hold one value, or one per world, per entry).
+            ``parameters`` hold one value, or one per world, per entry; ``max_tip_speed`` None turns the
+            check off, not given is the arm plant's default).
         seed: seed of the worlds' camera noise and boot ids (world w: ``SeedSequence(seed, spawn_key=(w,))``).
         timing: link latencies.
         realtime: pace each period to the wall clock.
@@ -110,14 +115,14 @@ class EmulatedArmPlant:
         dt: float | None = None,
         camera=None,
         parameters: dict | None = None,
-        max_tip_speed: float | None = None,
+        max_tip_speed: float | None | object = _ARM_DEFAULT,
         markers: Sequence[float] = (),
         timing: LinkTiming | None = None,
         realtime: bool = False,
         host_config: ArmConfig | None = None,
         device_config: ArmDeviceConfig | None = None,
     ):
-        from softsim.arm.plant import MAX_TIP_SPEED
+        from softsim.arm.plant import MAX_TIP_SPEED  # Warp: imported when a plant is made
 
         if isinstance(world_count, bool) or not isinstance(world_count, int) or world_count < 1:
             raise ValueError(f"world_count = {world_count!r} must be an integer >= 1")
@@ -127,7 +132,7 @@ class EmulatedArmPlant:
             control_dt=control_dt,
             dt=dt,
             camera=camera,
-            max_tip_speed=MAX_TIP_SPEED if max_tip_speed is None else max_tip_speed,
+            max_tip_speed=MAX_TIP_SPEED if max_tip_speed is _ARM_DEFAULT else max_tip_speed,
             markers=tuple(markers),
         )
         self._parameters = {k: np.asarray(v) for k, v in (parameters or {}).items()}
