@@ -446,6 +446,10 @@ def generate(
     world_count: int = 64,
     workers: int | None = None,
     progress: bool = True,
+    ray: bool = False,
+    ray_address: str | None = None,
+    task_cpus: float = 1.0,
+    task_gpus: float = 0.0,
 ) -> dict:
     """Roll out randomised episodes of ``robot`` and append them to the store at ``out``.
 
@@ -466,6 +470,13 @@ def generate(
             backend runs a kernel on one thread and releases the GIL while it runs). ``None``: the number
             of CPU cores on ``cpu``, 1 on CUDA. The store is the same for any number of workers.
         progress: show a tqdm progress bar on stderr and print the throughput at the end.
+        ray: simulate the batches as Ray tasks (:mod:`softsim.scaleout`; ``workers`` is then unused): this
+            process appends their episodes in order, so the store is the same as a local run's; a task whose
+            worker dies is re-run, and the store never holds part of an episode.
+        ray_address: the Ray cluster (``"auto"``, ``"HOST:6379"``, ``"ray://HOST:10001"``); None:
+            ``$RAY_ADDRESS``, else a local cluster for the run.
+        task_cpus, task_gpus: resources of each Ray task (fractional GPUs allowed). On Ray, ``device`` is
+            passed to the tasks as given (None: each worker's best device; ``"cuda"``: the task's GPU).
 
     Returns:
         ``{"episodes": generated now, "total": in the store, "wall_s", "episodes_per_s",
@@ -492,7 +503,12 @@ def generate(
     if step_count < 1:
         raise ValueError(f"seconds = {seconds} s is shorter than one control period ({dt} s)")
     row_count = step_count + 1
-    device = resolve_device(device)
+    if ray:
+        from softsim.scaleout import ray_module
+
+        ray_module()  # a missing Ray is one line before anything is written
+    requested_device = device
+    device = resolve_device(device) if not ray else device
 
     out = Path(out)
     if not out.exists():
@@ -521,20 +537,13 @@ def generate(
         workers = (os.cpu_count() or 1) if device == "cpu" else 1
     workers = min(workers, max(len(firsts), 1))
 
+    task_device = requested_device if ray else device
+    job = _Batches(
+        robot if isinstance(robot, RobotEntry) else entry.name, seed, episodes, world_count, row_count, task_device
+    )
+
     def simulate(first: int):
-        batch = list(range(first, min(first + world_count, episodes)))
-        draws = [draw_episode(entry, seed, i, row_count) for i in batch]
-        params = {name: np.array([d[0][name] for d in draws]) for name in sorted(entry.parameter_ranges)}
-        act = np.stack([d[1] for d in draws])  # (B, T, act_dim)
-        plant = entry.make_plant(
-            len(batch), params, int(np.random.SeedSequence([seed, first, 1]).generate_state(1)[0]), device
-        )
-        obs = np.empty((len(batch), row_count, entry.obs_spec.dim))
-        obs[:, 0] = _plant_obs(plant.reset(), len(batch), entry, "reset")
-        for k in range(step_count):
-            obs[:, k + 1] = _plant_obs(plant.step(act[:, k]), len(batch), entry, "step")
-        plant.step(act[:, step_count])  # the last stored action is applied too; its outcome is not stored
-        return batch, draws, act, obs
+        return _simulate_batch((job, first))
 
     def store_batch(batch, draws, act, obs) -> None:
         store.append_episodes(
@@ -561,26 +570,37 @@ def generate(
         store_batch(*simulate(first))
         bar.set_postfix_str("", refresh=False)
 
-    with bar:  # the bar ends its line on an error or an interruption too
+    def run_local() -> None:
         if firsts:
             first_batch(firsts[0])
         if workers == 1 or len(firsts) < 2:
             for first in firsts[1:]:
                 store_batch(*simulate(first))
-        else:
-            # then `workers` batches run at a time and are stored in order, so that the store is the one a
-            # single worker writes
-            pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="datagen")
-            pending: deque = deque()
-            try:
-                for first in firsts[1:]:
-                    pending.append(pool.submit(simulate, first))
-                    if len(pending) >= workers:
-                        store_batch(*pending.popleft().result())
-                while pending:
+            return
+        # then `workers` batches run at a time and are stored in order, so that the store is the one a
+        # single worker writes
+        pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="datagen")
+        pending: deque = deque()
+        try:
+            for first in firsts[1:]:
+                pending.append(pool.submit(simulate, first))
+                if len(pending) >= workers:
                     store_batch(*pending.popleft().result())
-            finally:  # on an error or an interruption, drop the batches not yet started
-                pool.shutdown(wait=True, cancel_futures=True)
+            while pending:
+                store_batch(*pending.popleft().result())
+        finally:  # on an error or an interruption, drop the batches not yet started
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def run_on_ray() -> None:
+        from softsim import scaleout
+
+        with scaleout.cluster(ray_address):  # the tasks simulate, this process appends, in order
+            jobs = [(job, first) for first in firsts]
+            for result in scaleout.ordered_map(_simulate_batch, jobs, num_cpus=task_cpus, num_gpus=task_gpus):
+                store_batch(*result)
+
+    with bar:  # the bar ends its line on an error or an interruption too
+        run_on_ray() if ray else run_local()
     wall = time.perf_counter() - start_time
     made = max(episodes - done, 0)
     stats = {
@@ -596,6 +616,37 @@ def generate(
             f"{stats['episodes_per_s']:.2f} episodes/s, {stats['sim_seconds_per_wall_s']:.1f} simulated s per wall s"
         )
     return stats
+
+
+@dataclass(frozen=True)
+class _Batches:
+    """What every batch of one :func:`generate` run shares (sent to each Ray task)."""
+
+    robot: str | RobotEntry  # a registered name (a worker looks it up) or the entry itself
+    seed: int
+    episodes: int
+    world_count: int
+    row_count: int
+    device: str
+
+
+def _simulate_batch(job_first: tuple[_Batches, int]):
+    """One batch of episodes from episode ``first`` on: ``(indices, draws, act, obs)``; a module-level
+    function, so that a Ray worker can run it."""
+    job, first = job_first
+    entry = job.robot if isinstance(job.robot, RobotEntry) else get_robot(job.robot)
+    batch = list(range(first, min(first + job.world_count, job.episodes)))
+    draws = [draw_episode(entry, job.seed, i, job.row_count) for i in batch]
+    params = {name: np.array([d[0][name] for d in draws]) for name in sorted(entry.parameter_ranges)}
+    act = np.stack([d[1] for d in draws])  # (B, T, act_dim)
+    plant_seed = int(np.random.SeedSequence([job.seed, first, 1]).generate_state(1)[0])
+    plant = entry.make_plant(len(batch), params, plant_seed, job.device)
+    obs = np.empty((len(batch), job.row_count, entry.obs_spec.dim))
+    obs[:, 0] = _plant_obs(plant.reset(), len(batch), entry, "reset")
+    for k in range(job.row_count - 1):
+        obs[:, k + 1] = _plant_obs(plant.step(act[:, k]), len(batch), entry, "step")
+    plant.step(act[:, job.row_count - 1])  # the last stored action is applied too; its outcome is not stored
+    return batch, draws, act, obs
 
 
 def _plant_obs(obs, batch: int, entry: RobotEntry, what: str) -> np.ndarray:
@@ -643,6 +694,17 @@ def add_cli(sub) -> None:
     p.add_argument(
         "--workers", type=int, default=None, help="batches simulated at once (default: CPU cores on cpu, 1 on CUDA)"
     )
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="simulate the batches as Ray tasks on the cluster at ADDRESS (none: $RAY_ADDRESS, else a local "
+        "cluster); needs the ray extra",
+    )
+    p.add_argument("--task-cpus", type=float, default=1.0, help="CPUs per Ray task (default 1)")
+    p.add_argument("--task-gpus", type=float, default=0.0, help="GPUs per Ray task, fractions allowed (default 0)")
     p.set_defaults(func=_run_cli)
 
 
@@ -657,6 +719,10 @@ def _run_cli(args) -> int:
         seed=args.seed,
         world_count=args.world_count,
         workers=args.workers,
+        ray=args.ray is not None,
+        ray_address=args.ray or None,
+        task_cpus=args.task_cpus,
+        task_gpus=args.task_gpus,
     )
     return 0
 
