@@ -39,7 +39,7 @@ from bridges.errors import BridgeError, ConfigError, LinkLost
 from bridges.linkdouble import LinkDouble, LinkFaults, SimClock
 from bridges.pose import PoseSource
 
-__all__ = ["FIRMWARE_TICK_S", "EmulatedArmPlant", "LinkTiming"]
+__all__ = ["FIRMWARE_TICK_S", "EmulatedArmPlant", "LinkTiming", "join_link_statistics"]
 
 FIRMWARE_TICK_S = 0.001
 """Period of the emulated firmware's main loop [s]."""
@@ -95,6 +95,8 @@ class EmulatedArmPlant:
             ``parameters`` hold one value, or one per world, per entry; ``max_tip_speed`` None turns the
             check off, not given is the arm plant's default).
         seed: seed of the worlds' camera noise and boot ids (world w: ``SeedSequence(seed, spawn_key=(w,))``).
+        camera_window: ``(first, total)``: these worlds are worlds ``first``... of a batch of ``total`` and take
+            those worlds' seeds (a batch split over processes); None: the batch is whole.
         timing: link latencies.
         realtime: pace each period to the wall clock.
         host_config: the bridge's settings (line rate, limits); :class:`bridges.arm.ArmConfig` by default.
@@ -117,6 +119,7 @@ class EmulatedArmPlant:
         parameters: dict | None = None,
         max_tip_speed: float | None | object = _ARM_DEFAULT,
         markers: Sequence[float] = (),
+        camera_window: tuple[int, int] | None = None,
         timing: LinkTiming | None = None,
         realtime: bool = False,
         host_config: ArmConfig | None = None,
@@ -141,6 +144,7 @@ class EmulatedArmPlant:
                 rows = value.shape[0]
                 raise ValueError(f"parameters[{key!r}] has {rows} rows; give 1 or world_count = {world_count}")
         self._world_count = world_count
+        self._first_world = 0 if camera_window is None else int(camera_window[0])
         self.seed = seed
         self.timing = timing if timing is not None else LinkTiming()
         self.realtime = bool(realtime)
@@ -264,12 +268,13 @@ class EmulatedArmPlant:
         from softsim.arm.plant import ArmPlant
 
         parameters = {k: (v if v.ndim == 0 else v[w % v.shape[0]][None]) for k, v in self._parameters.items()}
-        return ArmPlant(world_count=1, seed=_world_seed(self.seed, w), parameters=parameters, **self._arm)
+        seed = _world_seed(self.seed, self._first_world + w)
+        return ArmPlant(world_count=1, seed=seed, parameters=parameters, **self._arm)
 
     def _connect(self, w: int) -> _Rig:
         clock = SimClock()
         serial = LinkFaults(latency_s=self.timing.serial_latency_s, bytes_per_s=self.host_config.baudrate / 10)
-        world_seed = _world_seed(self.seed, w)
+        world_seed = _world_seed(self.seed, self._first_world + w)
         link = LinkDouble(clock, seed=world_seed, faults=serial, datagram=False)
         pose_link = LinkDouble(clock, seed=world_seed + 1, faults=LinkFaults(latency_s=self.timing.pose_latency_s))
         device = ArmEmulator(
@@ -302,3 +307,17 @@ class EmulatedArmPlant:
             [*tip.position, *tip.orientation, *capstans, *(c for s in samples[1:] for c in s.position)],
             dtype=np.float64,
         )
+
+
+def join_link_statistics(parts: list[dict]) -> dict:
+    """The :meth:`EmulatedArmPlant.link_statistics` of several plants as one: counts summed, the largest round
+    trip the largest, the mean round trip weighted by the worlds."""
+    worlds = sum(p["worlds"] for p in parts)
+    return {
+        "worlds": worlds,
+        "frames_sent": sum(p["frames_sent"] for p in parts),
+        "device_rejected": sum(p["device_rejected"] for p in parts),
+        "rtt_mean_s": sum(p["rtt_mean_s"] * p["worlds"] for p in parts) / worlds if worlds else math.nan,
+        "rtt_max_s": max(p["rtt_max_s"] for p in parts),
+        "watchdog_trips": sum(p["watchdog_trips"] for p in parts),
+    }

@@ -20,6 +20,7 @@ import numpy as np
 from scenes import arm_run, arm_square, arm_trials, report
 from scenes.arm_settings import ControllerConfig, TrialConfig
 from scenes.arm_square import SquareTask
+from scenes.trials import RayConfig
 from softsim.arm.fatigue import FatigueConfig, fatigued_parameters, modulus_damage, slack_growth
 
 __all__ = ["CONTROLLERS", "DEFAULT_CYCLES", "PAPER", "run_arm_fatigue"]
@@ -123,6 +124,7 @@ def run_arm_fatigue(
     controllers=CONTROLLERS,
     record: bool = True,
     processes: int | None = None,
+    ray: RayConfig | None = None,
     progress: bool = True,
     log=print,
 ) -> dict:
@@ -138,7 +140,7 @@ def run_arm_fatigue(
         trial_config, settings, task, seconds: as :func:`scenes.arm_square.run_arm_square` (the square task,
             10 mm tube by default).
         controllers: a subset of :data:`CONTROLLERS` (the arm scenes' names, :data:`scenes.arm_trials.CONTROLLERS`).
-        device, plant, seed, cache_dir, model, rebuild_model, model_recipe, record, processes, progress, log:
+        device, plant, seed, cache_dir, model, rebuild_model, model_recipe, record, processes, ray, progress, log:
             as :func:`scenes.arm_square.run_arm_square` (the model is arm-square's, trained at cycle 0).
 
     Returns:
@@ -167,6 +169,7 @@ def run_arm_fatigue(
         controllers=controllers,
         seconds=seconds,
         processes=processes,
+        ray=ray,
         device=device,
         model=model,
         rebuild_model=rebuild_model,
@@ -182,8 +185,9 @@ def run_arm_fatigue(
         results[label] = arm_trials.simulate_lanes(
             model_path,
             task,
-            processes=processes,
+            processes=plan.processes,
             controllers=tuple(controllers),
+            ray=ray,
             progress=progress,
             keep_frames=record and n == counts[-1],
             name=f"arm-fatigue @{label} cycles",

@@ -26,6 +26,7 @@ from scenes import arm_run, arm_square, arm_trials, report
 from scenes.arm_layout import MARKER_LAYOUT
 from scenes.arm_settings import ControllerConfig, TrialConfig
 from scenes.arm_square import PhasedTube, SquareTask
+from scenes.trials import RayConfig
 from softsim.arm import datagen as arm_datagen
 from softsim.params import check_nonnegative, check_positive
 
@@ -276,6 +277,7 @@ def run_arm_obstacle(
     controllers=CONTROLLERS,
     record: bool = True,
     processes: int | None = None,
+    ray: RayConfig | None = None,
     progress: bool = True,
     log=print,
 ) -> dict:
@@ -308,6 +310,7 @@ def run_arm_obstacle(
         controllers=controllers,
         seconds=seconds,
         processes=processes,
+        ray=ray,
         device=device,
         model=model,
         rebuild_model=rebuild_model,
@@ -321,6 +324,7 @@ def run_arm_obstacle(
         task,
         processes=plan.processes,
         controllers=tuple(controllers),
+        ray=ray,
         progress=progress,
         keep_frames=record,
         name="arm-obstacle",

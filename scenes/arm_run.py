@@ -11,7 +11,7 @@ from pathlib import Path
 from scenes import shipped
 from scenes.arm_trials import CONTROLLERS, PLANTS
 from scenes.shipped import default_cache_dir
-from scenes.trials import check_count, check_seed, default_processes
+from scenes.trials import RayConfig, check_count, check_seed, default_processes
 from softsim.params import check_positive
 from softsim.paths import input_file, output_dir, output_file
 
@@ -36,6 +36,7 @@ class RunPlan:
     model_path: Path | None = None
     source: str | None = None
     model_s: float = 0.0
+    ray: RayConfig | None = None
 
 
 def plan_run(
@@ -54,6 +55,7 @@ def plan_run(
     cache_dir,
     record: bool,
     log,
+    ray: RayConfig | None = None,
 ) -> RunPlan:
     """Check a scene's arguments and outputs before any work; the output directory is created.
 
@@ -63,6 +65,12 @@ def plan_run(
             or an output that cannot be written (softsim.paths, one line each).
     """
     check_count("trials", trials)
+    if ray is not None:
+        from softsim.scaleout import ray_module
+
+        if not isinstance(ray, RayConfig):
+            raise ValueError(f"ray must be a scenes.trials.RayConfig or None, got {type(ray).__name__}")
+        ray_module()  # a missing Ray is one line before any work
     if plant not in PLANTS:
         raise ValueError(f"plant = {plant!r} is not one of the plants this scene runs on: {', '.join(PLANTS)}")
     check_seed(seed)
@@ -83,7 +91,8 @@ def plan_run(
     if record:
         output_file(out / f"{scene}.rrd", what="recording")
     say = log or (lambda _line: None)
-    return RunPlan(scene, say, out, cache, processes, time.perf_counter(), plant, int(trials), int(seed), device)
+    started = time.perf_counter()
+    return RunPlan(scene, say, out, cache, processes, started, plant, int(trials), int(seed), device, ray=ray)
 
 
 def start(
@@ -127,6 +136,8 @@ def write_report(plan: RunPlan, *, seconds: float, configs: dict, eps, links=Non
 
     if links is not None:
         entries["links"] = links
+    if plan.ray is not None:
+        entries["ray"] = asdict(plan.ray)
 
     head = report_head(
         plan,

@@ -33,6 +33,7 @@ from scenes.arm_settings import CBF_FORMS, ControllerConfig, TrialConfig, draw_t
 from scenes.arm_trials import ACTION_DIM, STATE_DIM, tendon_directions, tip_eps
 from scenes.report import Column
 from scenes.shipped import default_cache_dir
+from scenes.trials import RayConfig
 from softsim.arm import datagen as arm_datagen
 from softsim.params import check_positive, check_scalar
 
@@ -426,6 +427,7 @@ def run_arm_square(
     controllers=CONTROLLERS,
     record: bool = True,
     processes: int | None = None,
+    ray: RayConfig | None = None,
     progress: bool = True,
     log=print,
 ) -> dict:
@@ -452,6 +454,9 @@ def run_arm_square(
         record: write the rerun recording (needs rerun-sdk).
         processes: processes the controllers are spread over (:func:`simulate_lanes`; the records are
             the same for any count); ``None``: 2 on a CPU device with at least 2 cores, else 1.
+        ray: run every controller's trials in parts as tasks on a Ray cluster
+            (:class:`scenes.trials.RayConfig`; the same records and metrics as a local run of the same seed,
+            except the step times); None: on this machine.
         progress: progress bars and the model build's log.
         log: called with each line of the report (the table); ``None`` is silent.
 
@@ -479,6 +484,7 @@ def run_arm_square(
         controllers=controllers,
         seconds=seconds,
         processes=processes,
+        ray=ray,
         device=device,
         model=model,
         rebuild_model=rebuild_model,
@@ -491,6 +497,7 @@ def run_arm_square(
         model_path,
         processes=plan.processes,
         keep_frames=record,
+        ray=ray,
         progress=progress,
         trials=trials,
         seed=seed,

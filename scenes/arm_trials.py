@@ -32,7 +32,7 @@ from control.shared_rollout import DrawnSampler, SharedRollout
 from control.soft_sets import SoftSetPenalty
 from scenes.arm_layout import TIP_LAYOUT, ArmLayout, tip_eps
 from scenes.arm_settings import ControllerConfig, TrialConfig, draw_trial_parameters
-from scenes.trials import Group, check_count, run_lanes, run_periods, stream_seed
+from scenes.trials import Group, RayConfig, check_count, run_lanes, run_on_ray, run_periods, stream_seed
 from softsim.arm import datagen as arm_datagen
 from softsim.arm.config import CameraConfig, RodArmConfig
 from softsim.arm.kernels import TENDON_COUNT
@@ -332,6 +332,7 @@ def simulate(
     parameters_of=None,
     layout: ArmLayout = TIP_LAYOUT,
     plant: str = "sim",
+    trial_window: tuple[int, int] | None = None,
 ) -> dict:
     """Run ``trials`` trials of every controller in ``controllers`` on ``task``; return the per-period records.
 
@@ -353,6 +354,9 @@ def simulate(
         layout: what the camera tracks (the tip, or the tip and markers) and the model's state map.
         plant: one of :data:`PLANTS`: ``"sim"`` steps the arms directly, ``"emulator"`` drives each
             through its emulated stepper controller and the bridge's wire protocol.
+        trial_window: ``(first, total)``: run trials ``first`` to ``first + trials - 1`` of a run of ``total``
+            trials, with exactly the draws, noise and records they have in the whole run (a run split into
+            parts, :func:`simulate_ray`); frames only if the part holds trial 0. None: the whole run.
 
     Returns:
         ``{"parameters": [per trial], "steps": T, "reference": (T + 1, 2), "eps": tip bound or None,
@@ -376,6 +380,11 @@ def simulate(
     settings = settings or ControllerConfig()
     arm = arm or arm_datagen.CONFIG
     check_count("trials", trials)
+    first, total = (0, trials) if trial_window is None else trial_window
+    if not 0 <= first <= total - trials:
+        raise ValueError(f"trial_window = {trial_window!r} must be (first, total) with 0 <= first <= total - {trials}")
+    keep_frames = keep_frames and first == 0
+    indices = range(first, first + trials)
     unknown = [c for c in controllers if c not in CONTROLLERS]
     if unknown or not controllers:
         raise ValueError(f"controllers must be a non-empty subset of {tuple(CONTROLLERS)}, got {tuple(controllers)}")
@@ -431,13 +440,13 @@ def simulate(
             terminal_weight=terminal,
         )
 
-    parameters = [draw_trial_parameters(trial_config, arm, seed=seed, trial=i) for i in range(trials)]
+    parameters = [draw_trial_parameters(trial_config, arm, seed=seed, trial=i) for i in indices]
     if parameters_of is not None:
         parameters = [parameters_of(p) for p in parameters]
     stacked = {key: np.array([p[key] for p in parameters]) for key in parameters[0]}
     camera = CameraConfig(noise_std=trial_config.camera_noise, latency=trial_config.camera_latency)
     camera_seed = stream_seed(seed, 1)
-    sampler_seeds = [stream_seed(seed, 2, i) for i in range(trials)]
+    sampler_seeds = [stream_seed(seed, 2, i) for i in indices]
     directions = tendon_directions(arm)
     common = np.full(TENDON_COUNT, settings.slack_takeup)
     limit = bend_limit(directions, settings.slack_takeup)
@@ -459,6 +468,7 @@ def simulate(
             camera=camera,
             parameters=stacked,
             markers=layout.markers,
+            camera_window=(first, total),
         )
         kept = frames if not groups else None
         if CONTROLLERS[name_] == "pid":
@@ -544,12 +554,57 @@ def _first(values):
     return next((v for v in values if v is not None), None)
 
 
+def _simulate_blob(blob: bytes, task, **kwargs) -> dict:
+    """:func:`simulate_checkpoint` of a checkpoint sent as its bytes (a Ray worker on another node has no copy
+    of the file)."""
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "model.pt"
+        path.write_bytes(blob)
+        return simulate_checkpoint(path, task, **kwargs)
+
+
+def _link_statistics(parts: list[dict]) -> dict:
+    from bridges.arm_plant import join_link_statistics
+
+    return join_link_statistics(parts)
+
+
 def simulate_lanes(
-    model_path, task, *, processes: int, controllers, progress: bool = False, keep_frames: bool = False, **kwargs
+    model_path,
+    task,
+    *,
+    processes: int,
+    controllers,
+    progress: bool = False,
+    keep_frames: bool = False,
+    ray: RayConfig | None = None,
+    **kwargs,
 ) -> dict:
     """:func:`simulate_checkpoint` with the controllers split over ``processes`` processes
     (:func:`scenes.trials.run_lanes`; the same records for any count): the first controller here, with the
-    bar and the frames, the others in worker processes."""
+    bar and the frames, the others in worker processes.
+
+    With ``ray``, every controller's trials in parts of ``ray.part_trials`` as tasks on the Ray cluster
+    instead (:func:`scenes.trials.run_on_ray`; the checkpoint travels as bytes): the same records, except
+    the controllers' wall times (``step_s``)."""
+    if ray is not None:
+        from pathlib import Path
+
+        return run_on_ray(
+            partial(_simulate_blob, Path(model_path).read_bytes(), task),
+            controllers=tuple(controllers),
+            part_trials=ray.part_trials,
+            address=ray.address,
+            progress=progress,
+            name=kwargs.pop("name", "arm"),
+            keep_frames=keep_frames,
+            combine={"eps": _first, "rollout_misses": sum},
+            join={"link": _link_statistics},
+            **kwargs,
+        )
     return run_lanes(
         partial(simulate_checkpoint, str(model_path), task),
         controllers=tuple(controllers),

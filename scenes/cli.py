@@ -54,6 +54,16 @@ def _scene_parser(scenes, name: str, *, help: str, description: str) -> argparse
         help="torch CPU threads (default 1: the plants step on a second core meanwhile, docs/scenes.md)",
     )
     p.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="run the trials as tasks on the Ray cluster at ADDRESS (none: $RAY_ADDRESS, else a local cluster; "
+        "the same metrics as a local run); needs the ray extra",
+    )
+    p.add_argument("--ray-part", type=int, default=10, help="trials per Ray task (default 10; each controller's apart)")
+    p.add_argument(
         "--processes",
         type=int,
         default=None,
@@ -65,6 +75,8 @@ def _scene_parser(scenes, name: str, *, help: str, description: str) -> argparse
 def _common(args) -> dict:
     """The core options as keyword arguments of a scene's ``run_*`` function (after setting the threads)."""
     import torch
+
+    from scenes.trials import RayConfig
 
     if args.threads < 1:
         raise ValueError(f"--threads = {args.threads} must be an integer >= 1")
@@ -85,6 +97,7 @@ def _common(args) -> dict:
         "seconds": args.seconds,
         "record": not args.no_recording,
         "processes": args.processes,
+        "ray": None if args.ray is None else RayConfig(address=args.ray or None, part_trials=args.ray_part),
     }
 
 

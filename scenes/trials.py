@@ -1,6 +1,10 @@
 """The trial runner every scene shares: seeded per-trial draws, one batched plant per controller, the
 staggered period loop, and the controllers spread over processes.
 
+:func:`run_on_ray` spreads the trials themselves (parts of a run's trials, each controller apart) over a
+Ray cluster; each part runs with the draws its trials have in the whole run, so the records are again the
+same as one local call's.
+
 A scene compares controllers over the same trials. Each controller is a :class:`Group`: one batched plant
 with a world per trial (the same draws for every controller) and whatever the controller does per period
 for all trials at once. :func:`run_periods` steps the groups staggered: while one group's plant steps on a
@@ -14,15 +18,18 @@ from __future__ import annotations
 
 import contextlib
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = [
     "Group",
+    "RayConfig",
     "check_count",
     "check_seed",
     "default_processes",
     "run_lanes",
+    "run_on_ray",
     "run_periods",
     "stream_seed",
     "trial_rng",
@@ -63,6 +70,24 @@ def stream_seed(seed: int, *key: int) -> int:
     """A 32-bit seed of the stream ``key`` of run ``seed`` (e.g. ``(1,)`` the sensor noise, ``(2, i)`` trial
     ``i``'s sampler): ``SeedSequence(seed, spawn_key=key)``."""
     return int(np.random.SeedSequence(seed, spawn_key=key).generate_state(1)[0])
+
+
+@dataclass(frozen=True, kw_only=True)
+class RayConfig:
+    """Where a scene's trials run when they run on Ray (:func:`run_on_ray`).
+
+    Raises:
+        ValueError: ``part_trials`` not an integer >= 1.
+    """
+
+    address: str | None = None
+    """The cluster (``"auto"``, ``"HOST:6379"``, ``"ray://HOST:10001"``); None: ``$RAY_ADDRESS``, else a local
+    cluster for the run."""
+    part_trials: int = 10
+    """Trials per task (each controller's trials are split into parts of this many). [choice]"""
+
+    def __post_init__(self):
+        check_count("part_trials", self.part_trials)
 
 
 class Group:
@@ -227,4 +252,78 @@ def run_lanes(fn, *, controllers, processes: int, lead: dict | None = None, comb
     for key, how in combine.items():
         merged[key] = how([r[key] for r in results])
     merged["groups"] = {c: next(r["groups"][c] for r in results if c in r["groups"]) for c in controllers}
+    return merged
+
+
+def _ray_part(job) -> dict:
+    """One Ray task of :func:`run_on_ray`: one controller on one part of the trials, one torch thread."""
+    fn, controller, first, count, total, kwargs = job
+    return _lane(fn, 1, {**kwargs, "controllers": (controller,), "trials": count, "trial_window": (first, total)})
+
+
+def run_on_ray(
+    fn,
+    *,
+    controllers,
+    trials: int,
+    part_trials: int = 10,
+    address: str | None = None,
+    progress: bool = False,
+    name: str = "trials",
+    keep_frames: bool = False,
+    combine: dict | None = None,
+    join: dict | None = None,
+    **kwargs,
+) -> dict:
+    """``fn`` over every controller and every part of ``part_trials`` trials as Ray tasks
+    (:func:`softsim.scaleout.ordered_map`), joined into the result of one local call.
+
+    ``fn(controllers=(c,), trials=n, trial_window=(first, trials), keep_frames=..., **kwargs)`` must run
+    trials ``first`` to ``first + n - 1`` of the run with their own draws (a module-level function, picklable
+    arguments). The parts' records are concatenated along the trial axis in trial order, ``"parameters"``
+    too; the other entries are the first part's, except those in ``combine`` (``{key: function of the list
+    of every part's values}``); ``join`` gives a function for a record entry that is not an array (``{key:
+    function of the list of the parts' values}``). ``"frames"`` come from the first controller's part
+    holding trial 0.
+
+    Raises:
+        ValueError: Ray missing or no cluster at ``address`` (one line); a task's own error as itself.
+    """
+    from tqdm import tqdm
+
+    from softsim import scaleout
+
+    controllers = tuple(controllers)
+    check_count("trials", trials)
+    check_count("part_trials", part_trials)
+    parts = [(first, min(part_trials, trials - first)) for first in range(0, trials, part_trials)]
+    jobs = [
+        (fn, c, first, count, trials, {**kwargs, "keep_frames": keep_frames and c == controllers[0]})
+        for c in controllers
+        for first, count in parts
+    ]
+    with scaleout.cluster(address):
+        bar = tqdm(total=len(jobs), unit="part", disable=not progress, desc=name)
+        results = []
+        with bar:
+            for result in scaleout.ordered_map(_ray_part, jobs):
+                results.append(result)
+                bar.update(1)
+    combine, join = combine or {}, join or {}
+    first = results[0]
+    merged = {k: v for k, v in first.items() if k not in ("groups", "parameters", "frames") and k not in combine}
+    for key, how in combine.items():
+        merged[key] = how([r[key] for r in results])
+    merged["parameters"] = [p for r in results[: len(parts)] for p in r["parameters"]]
+    if keep_frames:
+        merged["frames"] = first["frames"]
+    merged["groups"] = {}
+    for i, c in enumerate(controllers):
+        pieces = [r["groups"][c] for r in results[i * len(parts) : (i + 1) * len(parts)]]
+        merged["groups"][c] = {
+            key: join[key]([p[key] for p in pieces])
+            if key in join
+            else np.concatenate([p[key] for p in pieces], axis=0)
+            for key in pieces[0]
+        }
     return merged

@@ -181,13 +181,30 @@ class TipCamera:
         world_count: number of worlds.
         seed: seed of the noise streams (same seed, same noise).
         marker_count: number of markers whose positions follow the 11 entries of :data:`OBS_NAMES`.
+        window: ``(first, total)``: these worlds are worlds ``first`` to ``first + world_count - 1`` of a batch
+            of ``total`` seeded ``seed``, and get those worlds' noise (each period draws the whole batch's and
+            keeps their rows), so a batch split into parts sees the noise of the whole. None: the batch is
+            whole.
     """
 
     def __init__(
-        self, config: CameraConfig, *, control_dt: float, world_count: int, seed: int = 0, marker_count: int = 0
+        self,
+        config: CameraConfig,
+        *,
+        control_dt: float,
+        world_count: int,
+        seed: int = 0,
+        marker_count: int = 0,
+        window: tuple[int, int] | None = None,
     ):
         if isinstance(marker_count, bool) or not isinstance(marker_count, int) or marker_count < 0:
             raise ValueError(f"marker_count = {marker_count!r} must be an integer >= 0")
+        first, total = (0, world_count) if window is None else window
+        if not (isinstance(first, int) and isinstance(total, int)) or first < 0 or first + world_count > total:
+            need = f"0 <= first, first + {world_count} <= total"
+            raise ValueError(f"window = {window!r} must be (first, total) with {need}")
+        self._rows = slice(first, first + world_count)
+        self._total = total
         self.config = config
         self.delay_steps = int(round(config.latency / control_dt))
         self.world_count = world_count
@@ -210,11 +227,11 @@ class TipCamera:
         if obs.shape != want:
             raise ValueError(f"camera observation must have shape {want}, got {obs.shape}")
         if self.config.noise_std > 0.0:
-            obs[:, :3] += self._rng.normal(0.0, self.config.noise_std, size=(obs.shape[0], 3))
+            obs[:, :3] += self._rng.normal(0.0, self.config.noise_std, size=(self._total, 3))[self._rows]
             if self.marker_count:
                 obs[:, MARKER_COLUMN:] += self._marker_rng.normal(
-                    0.0, self.config.noise_std, size=(obs.shape[0], 3 * self.marker_count)
-                )
+                    0.0, self.config.noise_std, size=(self._total, 3 * self.marker_count)
+                )[self._rows]
         self._queue.append(obs)
         if len(self._queue) == 1:  # at reset the camera has seen only the first frame
             for _ in range(self.delay_steps):

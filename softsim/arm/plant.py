@@ -39,6 +39,9 @@ class ArmPlant:
             tracks besides the tip; their positions follow the 11 default entries of the observation,
             which becomes (world_count, 11 + 3 len(markers)) (:func:`softsim.arm.observe.marker_positions`
             places them; the camera's noise and latency apply to them as to the tip). None by default.
+        camera_window: ``(first, total)``: these arms are arms ``first`` to ``first + world_count - 1`` of a
+            batch of ``total`` and see those arms' camera noise (:class:`softsim.arm.observe.TipCamera`), so
+            a batch split over processes gives the whole batch's observations. None: the batch is whole.
 
     Raises:
         ValueError: on a bad argument, e.g. a marker fraction outside (0, 1] (the message names ``markers``).
@@ -57,6 +60,7 @@ class ArmPlant:
         parameters: dict | None = None,
         max_tip_speed: float | None = MAX_TIP_SPEED,
         markers: Sequence[float] = (),
+        camera_window: tuple[int, int] | None = None,
     ):
         self.config = config or RodArmConfig()
         self.markers = check_markers(markers)
@@ -76,6 +80,7 @@ class ArmPlant:
             world_count=world_count,
             seed=seed,
             marker_count=len(self.markers),
+            window=camera_window,
         )
         self._control = self.model.control()
         self.state = self.model.state()

@@ -149,3 +149,27 @@ def test_realtime_paces_each_period_to_the_wall_clock():
     assert time.perf_counter() - start >= 10 * 0.02 - 1e-3
     assert plant.overruns <= 1  # the first period may include the wait since reset
     plant.close()
+
+
+def test_the_link_statistics_of_parts_join_into_those_of_the_whole():
+    from bridges.arm_plant import join_link_statistics
+
+    a = {
+        "worlds": 2,
+        "frames_sent": 10,
+        "device_rejected": 1,
+        "rtt_mean_s": 0.01,
+        "rtt_max_s": 0.02,
+        "watchdog_trips": 0,
+    }
+    b = {
+        "worlds": 1,
+        "frames_sent": 4,
+        "device_rejected": 0,
+        "rtt_mean_s": 0.04,
+        "rtt_max_s": 0.05,
+        "watchdog_trips": 1,
+    }
+    joined = join_link_statistics([a, b])
+    assert joined == {**joined, "worlds": 3, "frames_sent": 14, "device_rejected": 1, "rtt_max_s": 0.05}
+    assert joined["rtt_mean_s"] == pytest.approx(0.02) and joined["watchdog_trips"] == 1

@@ -194,6 +194,30 @@ def test_two_seeded_plant_runs_are_identical():
 
 
 # ---- actuators ------------------------------------------------------------------------------------
+def test_a_part_of_a_batch_sees_the_whole_batchs_camera_noise_and_motion():
+    """``camera_window=(2, 5)``: arms 2 and 3 of a batch of five, run alone, observe and move exactly as
+    in the whole batch (what a scene split over Ray relies on), markers included."""
+    camera = CameraConfig(noise_std=1e-3)
+    moduli = np.linspace(0.9e6, 1.3e6, 5)
+    whole = ArmPlant(world_count=5, camera=camera, seed=7, markers=(0.5,), parameters={"youngs_modulus": moduli})
+    part = ArmPlant(
+        world_count=2,
+        camera=camera,
+        seed=7,
+        markers=(0.5,),
+        camera_window=(2, 5),
+        parameters={"youngs_modulus": moduli[2:4]},
+    )
+    np.testing.assert_array_equal(part.reset(), whole.reset()[2:4])
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        u = rng.uniform(-0.3, 0.3, (5, 4))
+        np.testing.assert_array_equal(part.step(u[2:4]), whole.step(u)[2:4])
+    np.testing.assert_array_equal(part.node_positions(), whole.node_positions()[2:4])
+    with pytest.raises(ValueError, match="window"):
+        ArmPlant(world_count=2, camera=camera, camera_window=(4, 5))
+
+
 def test_steppers_respect_rate_and_acceleration_limits():
     model = Model.from_config(CONFIG)
     control = model.control()
