@@ -68,6 +68,9 @@ class NeuralODE(nn.Module):
         substeps: fixed steps per control period (fixed-step solvers).
         rtol: relative tolerance of adaptive torchdiffeq solvers.
         atol: absolute tolerance of adaptive torchdiffeq solvers.
+        invariant: state components the vector field does not read (its value is the same wherever they
+            are), e.g. a swimming robot's position in open water: dx/dt may depend on its heading and speed
+            but not on where it is. The MLP sees them as their mean. Empty by default.
 
     Attributes:
         robot, state_names, action_names, extra: checkpoint metadata (set by :meth:`load`, else empty).
@@ -84,6 +87,7 @@ class NeuralODE(nn.Module):
         substeps: int = 1,
         rtol: float = 1e-6,
         atol: float = 1e-8,
+        invariant=(),
     ):
         super().__init__()
         for name, v in (("state_dim", state_dim), ("action_dim", action_dim), ("substeps", substeps)):
@@ -103,6 +107,10 @@ class NeuralODE(nn.Module):
         self.state_dim, self.action_dim, self.dt = state_dim, action_dim, dt
         self.hidden, self.solver, self.substeps = hidden, solver, substeps
         self.rtol, self.atol = float(rtol), float(atol)
+        invariant = tuple(sorted(set(invariant)))
+        if any(isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < state_dim for i in invariant):
+            raise ValueError(f"invariant must name state components in [0, {state_dim}), got {invariant!r}")
+        self.invariant = invariant
         widths = (state_dim + action_dim, *hidden, state_dim)
         layers: list[nn.Module] = []
         for i in range(len(widths) - 1):
@@ -113,6 +121,9 @@ class NeuralODE(nn.Module):
         for name, dim in (("x", state_dim), ("u", action_dim), ("dxdt", state_dim)):
             self.register_buffer(f"{name}_mean", torch.zeros(dim))
             self.register_buffer(f"{name}_std", torch.ones(dim))
+        read = torch.ones(state_dim)
+        read[list(invariant)] = 0.0
+        self.register_buffer("x_read", read, persistent=False)  # 0 on the invariant components
         self.robot: str | None = None
         self.state_names: tuple[str, ...] = ()
         self.action_names: tuple[str, ...] = ()
@@ -147,7 +158,7 @@ class NeuralODE(nn.Module):
 
     def vector_field(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """dx/dt at states ``x (..., n)`` under inputs ``u (..., m)``."""
-        z = torch.cat(((x - self.x_mean) / self.x_std, (u - self.u_mean) / self.u_std), dim=-1)
+        z = torch.cat(((x - self.x_mean) / self.x_std * self.x_read, (u - self.u_mean) / self.u_std), dim=-1)
         return self.dxdt_mean + self.dxdt_std * self.mlp(z)
 
     def _as_input(self, value, name: str, shape_tail: tuple[int, ...]) -> torch.Tensor:
@@ -249,7 +260,7 @@ class NeuralODE(nn.Module):
         n = self.state_dim
         linear = [layer for layer in self.mlp if isinstance(layer, nn.Linear)]
         first, last = linear[0], linear[-1]
-        w_state = first.weight[:, :n] / self.x_std
+        w_state = first.weight[:, :n] / self.x_std * self.x_read
         w_action = first.weight[:, n:] / self.u_std
         return FoldedMLP(
             w_state=w_state.T.contiguous(),
@@ -313,6 +324,7 @@ class NeuralODE(nn.Module):
             "substeps": self.substeps,
             "rtol": self.rtol,
             "atol": self.atol,
+            **({"invariant": list(self.invariant)} if self.invariant else {}),  # absent: none (older files too)
         }
 
     def save(self, path, *, robot: str, state_names, action_names, extra: dict | None = None) -> None:
@@ -419,6 +431,7 @@ class NeuralODE(nn.Module):
             substeps=cfg["substeps"],
             rtol=cfg["rtol"],
             atol=cfg["atol"],
+            invariant=tuple(cfg.get("invariant", ())),
         )
         model.load_state_dict(payload["state_dict"])
         model.to(map_location)

@@ -561,7 +561,9 @@ def _fit(
     if model is None:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            model = NeuralODE(n, m, dt=dt, hidden=tuple(hidden), solver=solver, substeps=substeps)
+            model = NeuralODE(
+                n, m, dt=dt, hidden=tuple(hidden), solver=solver, substeps=substeps, invariant=smap.invariant
+            )
         model.set_normalization(**_normalisation(split["train"], dt))
     elif (model.state_dim, model.action_dim) != (n, m) or not math.isclose(model.dt, dt, rel_tol=_DT_RTOL):
         raise ValueError(

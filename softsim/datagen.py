@@ -76,6 +76,9 @@ class StateMap:
             Euclidean error (a norm over metres and radians together is no length), so that a
             checkpoint carries the bounds its scenes need. Given as a mapping, kept as a tuple of
             ``(name, components)`` pairs (the map stays hashable).
+        invariant: components the dynamics do not depend on (a swimming robot's position in open water);
+            a model trained on the map does not read them (``control.node.NeuralODE(invariant=)``), so that
+            it predicts the same motion wherever the robot is. Empty by default.
     """
 
     name: str
@@ -83,6 +86,7 @@ class StateMap:
     names: tuple[str, ...]
     lag: int = 0
     groups: Mapping[str, tuple[int, ...]] | tuple[tuple[str, tuple[int, ...]], ...] = ()
+    invariant: tuple[int, ...] = ()
 
     def __post_init__(self):
         if not self.name:
@@ -109,6 +113,10 @@ class StateMap:
                 )
             groups.append((str(group), components))
         object.__setattr__(self, "groups", tuple(groups))
+        invariant = tuple(self.invariant)
+        if any(isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < len(self.names) for c in invariant):
+            raise ValueError(f"StateMap.invariant = {invariant!r} must name components in [0, {len(self.names)})")
+        object.__setattr__(self, "invariant", invariant)
 
     @classmethod
     def identity(cls, obs_spec: Spec) -> StateMap:

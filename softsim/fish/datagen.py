@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from softsim.datagen import RobotEntry, register_robot
+from softsim.datagen import RobotEntry, StateMap, register_robot
 from softsim.fish.config import FishConfig
 from softsim.fish.observe import ACT_SPEC, OBS_SPEC
 from softsim.fish.plant import DEFAULT_CONTROL_DT, FishPlant
@@ -28,6 +28,29 @@ PARAMETER_RANGES = {
     "added_mass_coefficient": (0.8, 1.0),  # EBT thrust level needs calibration, models.md 2.5 [guess]
 }
 """Domain randomisation: each episode draws every parameter uniformly from its range."""
+
+
+STATE_NAMES = ("x", "y", "cos_heading", "sin_heading", "forward_speed", "yaw_rate")
+"""The fish model's state: the head centre's position [m], the heading as its cosine and sine (no jump at
++-pi, and the kinematics x' = v cos h are a product the network need not learn a wrap for), forward speed
+[m/s] and yaw rate [rad/s]: what the tank camera and the IMU give (the issue's state)."""
+
+
+def fish_state(obs_seq: np.ndarray, dt: float) -> np.ndarray:
+    """States (T, 6) from fish observations (T, 9) (:data:`STATE_NAMES`; the IMU channels are not used)."""
+    heading = obs_seq[:, 2]
+    return np.stack([obs_seq[:, 0], obs_seq[:, 1], np.cos(heading), np.sin(heading), obs_seq[:, 3], obs_seq[:, 4]], 1)
+
+
+STATE_MAP = StateMap(
+    name="fish_pose_speed_yaw_rate",
+    from_obs=fish_state,
+    names=STATE_NAMES,
+    groups={"position": (0, 1)},
+    invariant=(0, 1),
+)
+"""The fish's state map: position bounds calibrated as the group ``position``; the dynamics do not depend
+on where the fish is (open water), so a model trained on it does not read the position."""
 
 
 def make_plant(world_count: int, parameters: dict[str, np.ndarray], seed: int, device: str | None) -> FishPlant:
@@ -49,6 +72,7 @@ ENTRY = RobotEntry(
     control_dt=DEFAULT_CONTROL_DT,
     parameter_ranges=PARAMETER_RANGES,
     make_plant=make_plant,
+    state_map=STATE_MAP,
 )
 """The fish's registry entry."""
 

@@ -126,6 +126,47 @@ def test_inference_rollout_with_folded_normalisation_equals_the_differentiable_o
     assert not torch.equal(folded, torch.zeros_like(folded))
 
 
+def test_an_invariant_component_is_not_read_on_either_path_and_survives_a_checkpoint(tmp_path):
+    """``invariant=(0, 1)``: the vector field is the same wherever those components are, the folded and the
+    differentiable rollouts agree, the other components still matter, and a checkpoint keeps the setting
+    (a checkpoint without the key has none)."""
+    torch.manual_seed(5)
+    model = NeuralODE(6, 3, dt=0.1, hidden=(32, 32), invariant=(1, 0))
+    model.set_normalization(
+        x_mean=torch.randn(6),
+        x_std=torch.rand(6) + 0.2,
+        u_mean=torch.randn(3),
+        u_std=torch.rand(3) + 0.2,
+        dxdt_mean=torch.randn(6),
+        dxdt_std=torch.rand(6) + 0.2,
+    )
+    assert model.invariant == (0, 1)
+    x, u = torch.randn(16, 6), torch.randn(16, 3)
+    moved = x.clone()
+    moved[:, :2] += torch.randn(16, 2) * 10.0
+    turned = x.clone()
+    turned[:, 2] += 1.0
+    with torch.no_grad():
+        torch.testing.assert_close(model.vector_field(moved, u), model.vector_field(x, u), rtol=0, atol=0)
+        assert not torch.allclose(model.vector_field(turned, u), model.vector_field(x, u))
+    U = torch.randn(16, 10, 3)
+    reference = model.rollout(moved, U)
+    with torch.inference_mode():
+        folded = model.rollout(moved, U)
+        shifted = model.rollout(x, U)
+    torch.testing.assert_close(folded, reference.detach(), rtol=1e-5, atol=1e-5)
+    # moving the start moves the whole prediction by the same amount, nothing else changes
+    torch.testing.assert_close(folded[..., 2:], shifted[..., 2:], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(folded[..., :2] - shifted[..., :2], (moved - x)[:, None, :2].expand(-1, 10, -1))
+    path = tmp_path / "m.pt"
+    model.save(path, robot="toy", state_names=[f"s{i}" for i in range(6)], action_names=["a", "b", "c"])
+    assert NeuralODE.load(path).invariant == (0, 1)
+    plain = NeuralODE(6, 3, dt=0.1, hidden=(32, 32))
+    assert "invariant" not in plain.config() and plain.invariant == ()
+    with pytest.raises(ValueError, match="invariant"):
+        NeuralODE(6, 3, dt=0.1, invariant=(6,))
+
+
 def test_rollout_offset_is_added_after_every_step_on_both_paths():
     """``rollout(x0, U, offset=d)`` is ``x_(k+1) = step(x_k, u_k) + d``, with and without autograd."""
     torch.manual_seed(5)

@@ -599,3 +599,20 @@ def test_datagen_entry_and_throughput_report():
     report = throughput(2, "cpu", seconds=0.05)
     assert report["solver_steps"] > 0 and report["world_steps_per_s"] > 0
     assert report["world_seconds_per_s"] == pytest.approx(report["world_steps_per_s"] * report["dt"])
+
+
+def test_the_fish_state_is_position_heading_as_cos_sin_speed_and_yaw_rate():
+    import math
+
+    from softsim.datagen import StateMap, get_robot
+    from softsim.fish.datagen import STATE_NAMES
+
+    states = get_robot("fish").states
+    assert states.names == STATE_NAMES and dict(states.groups) == {"position": (0, 1)} and states.invariant == (0, 1)
+    obs = np.zeros((3, OBS_SPEC.dim))
+    obs[:, 0], obs[:, 1], obs[:, 2], obs[:, 3], obs[:, 4] = [0.1, 0.2, 0.3], -1.0, [0.0, math.pi, 7.0], 0.25, -0.5
+    x = states(obs, 0.1)
+    np.testing.assert_allclose(x[:, 2:4], np.stack([np.cos(obs[:, 2]), np.sin(obs[:, 2])], 1))
+    np.testing.assert_allclose(x[:, [0, 1, 4, 5]], obs[:, [0, 1, 3, 4]])
+    with pytest.raises(ValueError, match="invariant"):
+        StateMap(name="bad", from_obs=lambda o, dt: o, names=("a",), invariant=(1,))
