@@ -24,6 +24,11 @@ class _WeightAction(argparse.Action):
         items[-1][1] = values
 
 
+def _epochs(text: str) -> int | tuple[int, ...]:
+    values = _ints(text)
+    return values[0] if len(values) == 1 else values
+
+
 def _ints(text: str) -> tuple[int, ...]:
     try:
         return tuple(int(v) for v in text.split(","))
@@ -48,7 +53,12 @@ def add_cli(sub) -> None:
         help="share of the training draws for the preceding --data (default 1)",
     )
     p.add_argument("--out", required=True, help="checkpoint file to write")
-    p.add_argument("--epochs", type=int, default=100, help="maximum epochs per curriculum stage (default 100)")
+    p.add_argument(
+        "--epochs",
+        type=_epochs,
+        default=100,
+        help="maximum epochs per curriculum stage: one for all, or one per stage, comma-separated (default 100)",
+    )
     p.add_argument("--horizons", type=_ints, default=(1, 5, 20), help="curriculum horizons (default 1,5,20)")
     p.add_argument("--hidden", type=_ints, default=(128, 128, 128), help="MLP widths (default 128,128,128)")
     p.add_argument(

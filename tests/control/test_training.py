@@ -263,6 +263,8 @@ def test_cli_pairs_weights_with_stores_and_trains(data, tmp_path, capsys):
     assert [s["weight"] for s in ckpt.extra["training"]["sources"]] == [1.0, 0.3]
     with pytest.raises(SystemExit):
         parser.parse_args(["train", "--weight", "0.3", "--data", "x", "--out", "y"])
+    assert parser.parse_args(["train", "--data", "x", "--out", "y", "--epochs", "8,5,3"]).epochs == (8, 5, 3)
+    assert parser.parse_args(["train", "--data", "x", "--out", "y", "--epochs", "7"]).epochs == 7
 
 
 @pytest.mark.gpu
