@@ -25,16 +25,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
+from scenes import model_cache
 from softsim.arm import datagen as arm_datagen
 
 TIP = (0, 1, 2)
@@ -42,16 +39,6 @@ TIP = (0, 1, 2)
 
 REPORT_TIMES = (0.1, 0.2, 0.5, 1.0)
 """Prediction horizons [s] of the open-loop report; 1 s is the issue's goal (tip RMSE <= 5 mm)."""
-
-
-def _check_int(name: str, value, low: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-
-
-def _digest(description: dict) -> str:
-    text = json.dumps(description, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 ROBOTS = {"arm": arm_datagen.ENTRY, arm_datagen.MARKER_ROBOT: arm_datagen.MARKER_ENTRY}
@@ -95,38 +82,7 @@ class ArmModelRecipe:
     def __post_init__(self):
         if self.robot not in ROBOTS:
             raise ValueError(f"robot = {self.robot!r} must be one of {tuple(ROBOTS)}")
-        for name in ("episodes", "batch_size", "world_count"):
-            _check_int(name, getattr(self, name), 1)
-        _check_int("seed", self.seed, 0)
-        horizons = tuple(self.horizons)
-        for h in horizons:
-            _check_int("horizons[i]", h, 1)
-        if not horizons or any(b <= a for a, b in zip(horizons, horizons[1:], strict=False)):
-            raise ValueError(f"horizons = {self.horizons!r} must be increasing integers >= 1")
-        epochs = (self.epochs,) * len(horizons) if isinstance(self.epochs, int) else tuple(self.epochs)
-        if len(epochs) != len(horizons):
-            raise ValueError(f"epochs = {self.epochs!r} must be one integer or one per horizon ({len(horizons)})")
-        for e in epochs:
-            _check_int("epochs[i]", e, 1)
-        hidden = tuple(self.hidden)
-        if not hidden:
-            raise ValueError("hidden must name at least one layer width")
-        for h in hidden:
-            _check_int("hidden[i]", h, 1)
-        if not (math.isfinite(self.lr) and self.lr > 0):
-            raise ValueError(f"lr = {self.lr!r} is outside the allowed range (0, inf)")
-        dt = arm_datagen.CONTROL_DT
-        if not (math.isfinite(self.seconds) and round(self.seconds / dt) > horizons[-1] + 1):
-            raise ValueError(
-                f"seconds = {self.seconds!r} s must exceed the last horizon ({horizons[-1]} x {dt} s) by more "
-                f"than one control period, so that every episode gives training windows"
-            )
-        # canonical forms, so that equal recipes hash equally
-        object.__setattr__(self, "horizons", horizons)
-        object.__setattr__(self, "epochs", epochs)
-        object.__setattr__(self, "hidden", hidden)
-        object.__setattr__(self, "seconds", float(self.seconds))
-        object.__setattr__(self, "lr", float(self.lr))
+        model_cache.check_recipe(self, arm_datagen.CONTROL_DT)
 
     def data_description(self) -> dict:
         """What the simulated episodes depend on (the data key hashes it)."""
@@ -169,12 +125,12 @@ class ArmModelRecipe:
     @property
     def data_key(self) -> str:
         """Hash of :meth:`data_description` (16 hex digits)."""
-        return _digest(self.data_description())
+        return model_cache.digest(self.data_description())
 
     @property
     def model_key(self) -> str:
         """Hash of :meth:`description` (16 hex digits)."""
-        return _digest(self.description())
+        return model_cache.digest(self.description())
 
 
 DEFAULT_RECIPE = ArmModelRecipe()
@@ -182,17 +138,18 @@ DEFAULT_RECIPE = ArmModelRecipe()
 
 
 def data_path(cache_dir, recipe: ArmModelRecipe = DEFAULT_RECIPE) -> Path:
-    """Where the recipe's simulated store lives under ``cache_dir``."""
-    return Path(cache_dir) / f"data-{recipe.data_key}" / "sim.zarr"
+    """Where the recipe's simulated store lives under ``cache_dir`` (:func:`scenes.model_cache.data_path`)."""
+    return model_cache.data_path(cache_dir, recipe)
 
 
 def checkpoint_path(cache_dir, recipe: ArmModelRecipe = DEFAULT_RECIPE) -> Path:
-    """Where the recipe's checkpoint lives under ``cache_dir`` (the report is beside it, ``.json``)."""
-    return Path(cache_dir) / f"model-{recipe.model_key}.pt"
+    """Where the recipe's checkpoint lives under ``cache_dir`` (:func:`scenes.model_cache.checkpoint_path`)."""
+    return model_cache.checkpoint_path(cache_dir, recipe)
 
 
 def tip_rmse(horizon_rmse, dt: float, times: Sequence[float] = REPORT_TIMES) -> dict[float, float]:
-    """Open-loop tip-position RMSE [m] at prediction horizons ``times`` [s].
+    """Open-loop tip-position RMSE [m] at prediction horizons ``times`` [s] (:data:`TIP`,
+    :func:`scenes.model_cache.group_rmse`).
 
     Args:
         horizon_rmse: ``(H, n)`` RMSE per step and state component, as :func:`control.training.evaluate`
@@ -203,15 +160,7 @@ def tip_rmse(horizon_rmse, dt: float, times: Sequence[float] = REPORT_TIMES) -> 
     Returns:
         ``{time [s]: sqrt(sum over x, y, z of RMSE^2) [m]}``.
     """
-    r = np.asarray(horizon_rmse, dtype=np.float64)
-    if r.ndim != 2 or r.shape[1] <= max(TIP):
-        raise ValueError(f"horizon_rmse must have shape (H, n >= 3), got {r.shape}")
-    out = {}
-    for t in times:
-        step = round(float(t) / dt)
-        if 1 <= step <= r.shape[0]:
-            out[float(t)] = float(np.sqrt((r[step - 1, list(TIP)] ** 2).sum()))
-    return out
+    return model_cache.group_rmse(horizon_rmse, dt, TIP, times)
 
 
 def build_arm_model(
@@ -256,10 +205,10 @@ def build_arm_model(
     if out.exists():
         return out
     say = print if progress else (lambda _line: None)
-    store, datagen_stats = _simulated_store(cache_dir, recipe, device=device, progress=progress)
+    store, datagen_stats = model_cache.simulated_store(cache_dir, recipe, device=device, progress=progress)
     out.parent.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.stem + ".training.pt")
-    result, train_cpu, train_wall = _train(store, recipe, out=partial, device=device, log=say)
+    result, train_cpu, train_wall = model_cache.train_recipe(store, recipe, out=partial, device=device, log=say)
     report = {
         "recipe": recipe.description(),
         "datagen": datagen_stats,
@@ -267,7 +216,7 @@ def build_arm_model(
         "train_wall_s": train_wall,
         "tip_rmse_m": {str(t): v for t, v in tip_rmse(result.horizon_rmse, arm_datagen.CONTROL_DT).items()},
     }
-    _save(result, out, report)
+    model_cache.save_with_report(result, out, report, key="arm_model")
     partial.unlink(missing_ok=True)
     say(format_report(report))
     return out
@@ -334,7 +283,7 @@ def fine_tune_arm_model(
         "train_wall_s": time.perf_counter() - wall,
         "tip_rmse_m": {str(t): v for t, v in tip_rmse(result.horizon_rmse, arm_datagen.CONTROL_DT).items()},
     }
-    _save(result, out, report)
+    model_cache.save_with_report(result, out, report, key="arm_model")
     partial.unlink(missing_ok=True)
     say(
         "open-loop tip-position RMSE on held-out episodes: "
@@ -459,74 +408,6 @@ def format_report(report: dict) -> str:
         + ", ".join(f"{float(t):g} s: {1000 * v:.2f} mm" for t, v in report["tip_rmse_m"].items()),
     ]
     return "\n".join(lines)
-
-
-def _simulated_store(cache_dir, recipe: ArmModelRecipe, *, device, progress):
-    """The recipe's store (generated or resumed as needed) and the generation's measured cost."""
-    from softsim.datagen import generate
-    from softsim.datasets import DatasetStore, DatasetView
-
-    path = data_path(cache_dir, recipe)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    (path.parent / "recipe.json").write_text(json.dumps(recipe.data_description(), indent=1, sort_keys=True))
-    have = len(DatasetStore.open(path, mode="r")) if path.exists() else 0
-    cpu, wall = time.process_time(), time.perf_counter()
-    made = 0
-    if have < recipe.episodes:
-        stats = generate(
-            recipe.entry,
-            episodes=recipe.episodes,
-            seconds=recipe.seconds,
-            out=path,
-            device=device,
-            seed=recipe.seed,
-            world_count=recipe.world_count,
-            progress=progress,
-        )
-        made = stats["episodes"]
-    store = DatasetStore.open(path, mode="r")
-    stats = {
-        "generated": made,
-        "total": len(store),
-        "cpu_s": time.process_time() - cpu,
-        "wall_s": time.perf_counter() - wall,
-    }
-    if len(store) > recipe.episodes:
-        store = DatasetView(store, range(recipe.episodes))
-    return store, stats
-
-
-def _train(store, recipe: ArmModelRecipe, *, out: Path, device, log):
-    from control.training import train
-
-    cpu, wall = time.process_time(), time.perf_counter()
-    result = train(
-        store,
-        out=out,
-        epochs=recipe.epochs,
-        horizons=recipe.horizons,
-        hidden=recipe.hidden,
-        lr=recipe.lr,
-        batch_size=recipe.batch_size,
-        seed=recipe.seed,
-        device=device,
-        log=log,
-    )
-    return result, time.process_time() - cpu, time.perf_counter() - wall
-
-
-def _save(result, out: Path, report: dict) -> None:
-    """Add the build report to the checkpoint training wrote and save it to ``out`` (and ``.json``).
-
-    The tip-position bound the scenes need is in the checkpoint already: training calibrates one per
-    group of the arm's state map (``extra["conformal_groups"]["tip_position"]``).
-    """
-    model = result.model
-    horizon = len(result.horizon_rmse)
-    extra = dict(model.extra)
-    extra["arm_model"] = {**report, "report_horizon": horizon}
-    model.save(out, robot=model.robot, state_names=model.state_names, action_names=model.action_names, extra=extra)
-    out.with_suffix(".json").write_text(json.dumps(report, indent=1, sort_keys=True))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

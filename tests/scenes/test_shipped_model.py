@@ -11,7 +11,8 @@ import pytest
 from control.node import NeuralODE
 from scenes import arm_square as sq
 from scenes import shipped
-from scenes.arm_model import ArmModelRecipe, _digest, fresh_tip_rmse, portable_description
+from scenes.arm_model import ArmModelRecipe, fresh_tip_rmse, portable_description
+from scenes.model_cache import digest
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -24,7 +25,7 @@ def test_the_shipped_checkpoint_loads_and_matches_its_provenance():
     # the bound the scene's CBF needs is in it, over the controller's whole horizon
     eps = sq.tip_eps(model, sq.ControllerConfig().horizon)
     assert np.all(np.isfinite(eps)) and np.all(eps > 0) and eps[-1] > eps[0]
-    assert record["model_key"] == _digest(record["recipe"])  # the record's key is its recipe's hash
+    assert record["model_key"] == digest(record["recipe"])  # the record's key is its recipe's hash
     for key in ("softsim", "warp", "torch", "numpy", "python", "device"):
         assert key in record["built_with"], key
     assert record["rebuild_command"].startswith("python benchmarks/rebuild_scene_models.py")

@@ -1,0 +1,175 @@
+"""The fish's learned model: domain-randomised simulated episodes and a Neural ODE, built by one recipe and
+cached (:mod:`scenes.model_cache`: the same layout and keys as the arm's).
+
+The state is the fish entry's (``softsim.fish.datagen.STATE_MAP``: position, heading as cos/sin, forward
+speed, yaw rate; the position invariant and calibrated as the group ``position``). A second call with the
+same recipe finds the checkpoint and returns at once; an interrupted data generation resumes.
+
+Run it from the shell with ``python -m scenes.fish_model --cache-dir DIR`` (docs/learning.md, "The fish
+model", has the measured figures of the default recipe).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from scenes import model_cache
+
+POSITION = (0, 1)
+"""Indices of the position in the fish model's state."""
+
+REPORT_TIMES = (1.0, 2.0, 5.0)
+"""Prediction horizons [s] of the open-loop report (the issue's)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class FishModelRecipe:
+    """How the fish model is made. The defaults are the recipe measured in docs/learning.md ("The fish
+    model"): 33 s of data generation and 4.4 min of training (two torch threads) on the 2-core CPU, for a
+    held-out position RMSE of 0.04 m at 1 s.
+
+    Attributes:
+        episodes: simulated episodes (domain-randomised fish, softsim.fish.datagen.PARAMETER_RANGES).
+        seconds: simulated time per episode [s]; must exceed the last horizon by a control period.
+        epochs: maximum epochs per curriculum stage (an int applies to every stage).
+        horizons: rollout horizons of the stages [control periods of 0.1 s]; the last (50 = 5 s) is also the
+            horizon of the report and of the conformal bounds.
+        hidden, lr, batch_size: the network's hidden widths, Adam's learning rate, windows per step.
+        world_count: fish simulated together in one batched plant.
+        seed: seeds the episodes, the split, the initial weights and the batches.
+    """
+
+    episodes: int = 300
+    seconds: float = 30.0
+    epochs: int | tuple[int, ...] = (8, 5, 3)
+    horizons: tuple[int, ...] = (1, 10, 50)
+    hidden: tuple[int, ...] = (128, 128)
+    lr: float = 1e-3
+    batch_size: int = 256
+    world_count: int = 50
+    seed: int = 0
+
+    def __post_init__(self):
+        model_cache.check_recipe(self, self.entry.control_dt)
+
+    @property
+    def entry(self):
+        """The fish's registry entry."""
+        from softsim.fish import datagen
+
+        return datagen.ENTRY
+
+    def data_description(self) -> dict:
+        """What the simulated episodes depend on (the data key hashes it)."""
+        import softsim
+        from softsim.fish import datagen
+
+        entry = self.entry
+        return {
+            "softsim": softsim.__version__,
+            "robot": entry.name,
+            "config": dataclasses.asdict(datagen.DATAGEN_CONFIG),
+            "control_dt": entry.control_dt,
+            "act_low": list(entry.act_spec.low),
+            "act_high": list(entry.act_spec.high),
+            "act_rate_limit": entry.act_rate_limit,
+            "excitation_hold": None if entry.excitation_hold is None else list(entry.excitation_hold),
+            "parameter_ranges": {k: list(v) for k, v in sorted(entry.parameter_ranges.items())},
+            "state_map": entry.states.name,
+            "seconds": self.seconds,
+            "world_count": self.world_count,
+            "seed": self.seed,
+        }
+
+    def description(self) -> dict:
+        """The whole recipe (the model key hashes it)."""
+        return {
+            "data": self.data_description(),
+            "episodes": self.episodes,
+            "epochs": list(self.epochs),
+            "horizons": list(self.horizons),
+            "hidden": list(self.hidden),
+            "lr": self.lr,
+            "batch_size": self.batch_size,
+        }
+
+
+def position_rmse(horizon_rmse, dt: float, times: Sequence[float] = REPORT_TIMES) -> dict[float, float]:
+    """Open-loop position RMSE [m] at prediction horizons ``times`` [s] (:func:`scenes.model_cache.group_rmse`)."""
+    return model_cache.group_rmse(horizon_rmse, dt, POSITION, times)
+
+
+def format_report(report: dict) -> str:
+    """One line per measured quantity of a build report."""
+    data = report["datagen"]
+    return "\n".join(
+        [
+            f"data generation: {data['generated']} episodes generated now ({data['total']} in the store), "
+            f"{data['cpu_s']:.1f} s CPU, {data['wall_s']:.1f} s wall",
+            f"training: {report['train_cpu_s']:.1f} s CPU, {report['train_wall_s']:.1f} s wall",
+            "open-loop position RMSE on held-out episodes: "
+            + ", ".join(f"{float(t):g} s: {v:.3f} m" for t, v in report["position_rmse_m"].items()),
+        ]
+    )
+
+
+def build_fish_model(cache_dir, *, recipe: FishModelRecipe | None = None, device=None, progress: bool = True):
+    """Build (or find in the cache) the fish's Neural ODE and return its checkpoint path.
+
+    Generates the recipe's episodes with the fish's registry entry, trains over the horizon curriculum and
+    saves the checkpoint with its held-out report (``extra["fish_model"]``) and conformal bounds (over the
+    whole state and ``extra["conformal_groups"]["position"]`` [m]).
+
+    Raises:
+        ValueError: on a bad recipe.
+    """
+    recipe = recipe or FishModelRecipe()
+    out = model_cache.checkpoint_path(cache_dir, recipe)
+    if out.exists():
+        return out
+    say = print if progress else (lambda _line: None)
+    store, datagen_stats = model_cache.simulated_store(cache_dir, recipe, device=device, progress=progress)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.stem + ".training.pt")
+    result, train_cpu, train_wall = model_cache.train_recipe(store, recipe, out=partial, device=device, log=say)
+    report = {
+        "recipe": recipe.description(),
+        "datagen": datagen_stats,
+        "train_cpu_s": train_cpu,
+        "train_wall_s": train_wall,
+        "position_rmse_m": {str(t): v for t, v in position_rmse(result.horizon_rmse, recipe.entry.control_dt).items()},
+    }
+    model_cache.save_with_report(result, out, report, key="fish_model")
+    partial.unlink(missing_ok=True)
+    say(format_report(report))
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m scenes.fish_model --cache-dir DIR``: build the fish model and print the report."""
+    p = argparse.ArgumentParser(prog="python -m scenes.fish_model", description=__doc__.splitlines()[0])
+    p.add_argument("--cache-dir", required=True, help="cache directory of stores and checkpoints")
+    p.add_argument("--episodes", type=int, default=FishModelRecipe.episodes)
+    p.add_argument("--seed", type=int, default=FishModelRecipe.seed)
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default as softsim datagen)")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2, as measured)")
+    args = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(args.threads)
+    recipe = FishModelRecipe(episodes=args.episodes, seed=args.seed)
+    cached = model_cache.checkpoint_path(args.cache_dir, recipe).exists()
+    path = build_fish_model(args.cache_dir, recipe=recipe, device=args.device)
+    report = path.with_suffix(".json")
+    if cached and report.exists():
+        print("cached: " + format_report(json.loads(report.read_text())))
+    print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
