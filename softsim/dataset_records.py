@@ -15,7 +15,7 @@ import numpy as np
 from softsim.params import check_positive, check_scalar
 from softsim.spec import Spec
 
-__all__ = ["CRC_NAMES", "SOURCES", "DatasetError", "Episode", "check_episode"]
+__all__ = ["CRC_NAMES", "SOURCES", "DatasetError", "Episode", "check_episode", "check_provenance"]
 
 SOURCES = ("sim", "real")
 """Where an episode comes from: the simulator or a physical robot (through a bridge)."""
@@ -43,6 +43,8 @@ class Episode:
         parameters: physical parameters of this episode (domain randomisation draws), name -> value.
         seed: seed that produced the episode, or ``None`` (recordings of a real robot).
         software_version: ``softsim.__version__`` of the writer.
+        provenance: where a recorded episode comes from (bridge, device, firmware, link statistics,
+            dropped frames), plain JSON values; empty for simulated episodes.
     """
 
     index: int
@@ -55,6 +57,7 @@ class Episode:
     parameters: dict[str, float] = field(default_factory=dict)
     seed: int | None = None
     software_version: str = ""
+    provenance: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -107,7 +110,25 @@ def one_line(err: BaseException) -> str:
     return " ".join(f"{type(err).__name__}: {err}".split())
 
 
-def check_episode(store, obs, act, t, source, dt, parameters, seed, software_version=None) -> dict:
+def check_provenance(provenance) -> dict:
+    """``provenance`` as a plain JSON object (str keys; str, bool, int, finite float, None, lists and objects of
+    them), or a ValueError naming what is not."""
+    import json
+
+    if provenance is None:
+        return {}
+    if not isinstance(provenance, dict) or not all(isinstance(k, str) for k in provenance):
+        raise ValueError(f"provenance must be a dict with str keys, got {type(provenance).__name__}")
+    try:
+        text = json.dumps(provenance, allow_nan=False, sort_keys=True)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"provenance must hold plain JSON values (finite numbers): {err}") from None
+    return json.loads(text)
+
+
+def check_episode(
+    store, obs, act, t, source, dt, parameters, seed, software_version=None, provenance=None
+) -> dict:
     """Validate one episode for ``store`` (its specs and robot) and return ``{"arrays": (obs, act, t), "meta":
     record}`` (the commit record without ``end``).
 
@@ -148,4 +169,7 @@ def check_episode(store, obs, act, t, source, dt, parameters, seed, software_ver
         "seed": seed,
         "software_version": str(software_version),
     }
+    provenance = check_provenance(provenance)
+    if provenance:
+        meta["provenance"] = provenance
     return {"arrays": (obs, act, t), "meta": meta}

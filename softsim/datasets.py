@@ -325,7 +325,16 @@ class DatasetStore:
     # ------------------------------------------------------------------ writing
 
     def append_episode(
-        self, obs, act, t, *, source: str, dt: float, parameters: Mapping[str, float], seed: int | None
+        self,
+        obs,
+        act,
+        t,
+        *,
+        source: str,
+        dt: float,
+        parameters: Mapping[str, float],
+        seed: int | None,
+        provenance: dict | None = None,
     ) -> int:
         """Append one episode atomically and return its index.
 
@@ -337,12 +346,18 @@ class DatasetStore:
             dt: control period [s], > 0.
             parameters: physical parameters of the episode, name -> finite float.
             seed: seed that produced the episode, or ``None``.
+            provenance: where a recorded episode comes from (plain JSON values, kept in its commit record
+                and returned by :meth:`metadata` and as :attr:`Episode.provenance`); None: nothing.
 
         Raises:
-            ValueError: on a wrong shape, a value outside its spec, NaN, a bad source, dt or seed.
+            ValueError: on a wrong shape, a value outside its spec, NaN, a bad source, dt, seed or provenance.
         """
         return self.append_episodes(
-            [dict(obs=obs, act=act, t=t, source=source, dt=dt, parameters=parameters, seed=seed)]
+            [
+                dict(
+                    obs=obs, act=act, t=t, source=source, dt=dt, parameters=parameters, seed=seed, provenance=provenance
+                )
+            ]
         )[0]
 
     def append_episodes(self, episodes: Sequence[Mapping]) -> list[int]:
@@ -350,8 +365,8 @@ class DatasetStore:
 
         Each item holds the arguments of :meth:`append_episode` by name (``obs``, ``act``, ``t``,
         ``source``, ``dt``, ``parameters``, ``seed``; optionally ``software_version``, which defaults to
-        this softsim's and is given when copying episodes between stores). One commit rewrites the index
-        once, so a batch is cheaper than the same episodes appended one by one.
+        this softsim's and is given when copying episodes between stores, and ``provenance``). One commit
+        rewrites the index once, so a batch is cheaper than the same episodes appended one by one.
         """
         if self._group.read_only:
             raise DatasetError(f"{self.path} was opened read-only")
@@ -366,6 +381,7 @@ class DatasetStore:
                 e["parameters"],
                 e["seed"],
                 e.get("software_version"),
+                e.get("provenance"),
             )
             for e in episodes
         ]
@@ -463,6 +479,7 @@ class DatasetStore:
                     parameters=e.parameters,
                     seed=e.seed,
                     software_version=e.software_version,
+                    provenance=e.provenance,
                 )
             )
             if len(pending) == batch:
@@ -485,7 +502,7 @@ class DatasetStore:
 
     def metadata(self, i: int) -> dict:
         """Metadata of episode ``i`` without reading its arrays: ``length`` (rows), ``source``, ``robot``,
-        ``dt``, ``parameters``, ``seed``, ``software_version``."""
+        ``dt``, ``parameters``, ``seed``, ``software_version``, and ``provenance`` where one was recorded."""
         n = len(self._records)
         if not -n <= i < n:
             raise IndexError(f"episode {i} out of range for a store of {n} episodes")
@@ -529,6 +546,7 @@ class DatasetStore:
             parameters=dict(r["parameters"]),
             seed=r["seed"],
             software_version=r["software_version"],
+            provenance=dict(r.get("provenance", {})),
         )
 
     def episode(self, i: int) -> Episode:

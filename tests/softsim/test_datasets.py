@@ -98,6 +98,22 @@ def test_filter_view_and_copy_and_merge(store, tmp_path):
         DatasetStore.merge([store.path, alien.path], tmp_path / "bad.zarr")
 
 
+def test_a_recorded_episodes_provenance_is_kept_through_reopen_copy_and_merge(store, tmp_path):
+    obs, act, t = _episode(3)
+    where = {"bridge": "ArmBridge", "device_id": 2766209025, "link": {"rtt_mean_s": 0.01}, "dropped": [4, 9]}
+    store.append_episode(obs, act, t, source="real", dt=0.01, parameters={}, seed=None, provenance=where)
+    _append(store, 4)
+    again = DatasetStore.open(store.path, mode="r")
+    assert again.metadata(0)["provenance"] == where and "provenance" not in again.metadata(1)
+    assert again.episode(0).provenance == where and again.episode(1).provenance == {}
+    merged = DatasetStore.merge([store.path], tmp_path / "m.zarr")
+    assert merged.episode(0).provenance == where
+    for bad, fragment in (({"x": float("nan")}, "finite"), ({"x": object()}, "JSON"), ({1: "a"}, "str keys")):
+        with pytest.raises(ValueError, match=fragment):
+            store.append_episode(obs, act, t, source="real", dt=0.01, parameters={}, seed=None, provenance=bad)
+    assert len(DatasetStore.open(store.path, mode="r")) == 2
+
+
 def test_merge_keeps_the_writers_software_version(store, tmp_path, monkeypatch):
     monkeypatch.setattr(softsim, "__version__", "0.1.0-old")
     _append(store, 0)
