@@ -57,12 +57,17 @@ class LinkTiming:
     """One-way latency of the USB serial link [s]: one full-speed USB frame [choice]."""
     pose_latency_s: float = 0.0
     """One-way latency of the tracker's UDP stream [s] (on top of the camera's own latency) [choice]."""
+    pose_loss_rate: float = 0.0
+    """Share of the tracker's datagrams lost (dropped frames: the host keeps the newest pose it has)."""
 
     def __post_init__(self):
         for name in ("serial_latency_s", "pose_latency_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not 0 <= v < 0.25:
                 raise ConfigError(f"{name} = {v!r} s must be a number in [0, 0.25) (below the 250 ms watchdog)")
+        v = self.pose_loss_rate
+        if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v < 1:
+            raise ConfigError(f"pose_loss_rate = {v!r} must be a number in [0, 1)")
 
 
 @dataclass
@@ -75,6 +80,7 @@ class _Rig:
     device: ArmEmulator
     bridge: ArmBridge
     t0: float = 0.0
+    frame_time: float = 0.0
 
 
 _ARM_DEFAULT = object()
@@ -196,6 +202,12 @@ class EmulatedArmPlant:
         self._wall_t0 = time.perf_counter()
         return obs
 
+    @property
+    def frame_times(self) -> np.ndarray:
+        """The tracker's time [s, from the start of the trial] of the tip pose in each world's last observation
+        (world_count,): a multiple of the period where the frame came, older where it was dropped."""
+        return np.array([r.frame_time for r in self._rigs])
+
     def step(self, u) -> np.ndarray:
         """Send capstan targets ``u`` (world_count, 4) [rad] through each world's bridge, run one control
         period, and return the observation.
@@ -276,7 +288,8 @@ class EmulatedArmPlant:
         serial = LinkFaults(latency_s=self.timing.serial_latency_s, bytes_per_s=self.host_config.baudrate / 10)
         world_seed = _world_seed(self.seed, self._first_world + w)
         link = LinkDouble(clock, seed=world_seed, faults=serial, datagram=False)
-        pose_link = LinkDouble(clock, seed=world_seed + 1, faults=LinkFaults(latency_s=self.timing.pose_latency_s))
+        pose_faults = LinkFaults(latency_s=self.timing.pose_latency_s, loss_rate=self.timing.pose_loss_rate)
+        pose_link = LinkDouble(clock, seed=world_seed + 1, faults=pose_faults)
         device = ArmEmulator(
             link.device,
             config=self.device_config,
@@ -303,6 +316,7 @@ class EmulatedArmPlant:
             raise LinkLost(f"{rig.bridge.name}: no fresh pose from the tracker for {rig.bridge.pose.max_age_s} s")
         capstans = [state[f"capstan_{k}/encoder"] for k in range(4)]
         tip = samples[0]
+        rig.frame_time = tip.time_s - round(rig.t0 * 1e6) / 1e6  # the tracker's clock, whole microseconds
         return np.array(
             [*tip.position, *tip.orientation, *capstans, *(c for s in samples[1:] for c in s.position)],
             dtype=np.float64,
