@@ -118,6 +118,8 @@ def test_bad_commands_are_refused(u, fragment):
 def test_bad_settings_are_refused():
     with pytest.raises(ConfigError, match="serial_latency_s"):
         LinkTiming(serial_latency_s=0.3)
+    with pytest.raises(ConfigError, match="pose_loss_rate"):
+        LinkTiming(pose_loss_rate=1.0)
     with pytest.raises(ValueError, match="world_count"):
         EmulatedArmPlant(world_count=0)
     with pytest.raises(ValueError, match="youngs_modulus"):
@@ -178,3 +180,19 @@ def test_the_link_statistics_of_parts_join_into_those_of_the_whole():
     joined = join_link_statistics([a, b])
     assert joined == {**joined, "worlds": 3, "frames_sent": 14, "device_rejected": 1, "rtt_max_s": 0.05}
     assert joined["rtt_mean_s"] == pytest.approx(0.02) and joined["watchdog_trips"] == 1
+
+
+def test_frame_times_are_the_periods_own_unless_the_trackers_frame_was_lost():
+    clean = EmulatedArmPlant(world_count=2)
+    clean.reset()
+    lossy = EmulatedArmPlant(world_count=2, timing=LinkTiming(pose_loss_rate=0.2))  # its first frames arrive
+    lossy.reset()
+    late = 0
+    for k, u in enumerate(slow_commands(20, 2), start=1):
+        clean.step(u)
+        lossy.step(u)
+        np.testing.assert_allclose(clean.frame_times, k * 0.02, atol=1e-6)
+        assert (lossy.frame_times <= k * 0.02 + 1e-6).all()
+        late += int((lossy.frame_times < k * 0.02 - 1e-6).sum())
+    assert late > 0  # some frames lost: the host held an older pose
+    clean.close(), lossy.close()
