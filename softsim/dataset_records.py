@@ -126,9 +126,7 @@ def check_provenance(provenance) -> dict:
     return json.loads(text)
 
 
-def check_episode(
-    store, obs, act, t, source, dt, parameters, seed, software_version=None, provenance=None
-) -> dict:
+def check_episode(store, obs, act, t, source, dt, parameters, seed, software_version=None, provenance=None) -> dict:
     """Validate one episode for ``store`` (its specs and robot) and return ``{"arrays": (obs, act, t), "meta":
     record}`` (the commit record without ``end``).
 

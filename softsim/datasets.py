@@ -353,11 +353,7 @@ class DatasetStore:
             ValueError: on a wrong shape, a value outside its spec, NaN, a bad source, dt, seed or provenance.
         """
         return self.append_episodes(
-            [
-                dict(
-                    obs=obs, act=act, t=t, source=source, dt=dt, parameters=parameters, seed=seed, provenance=provenance
-                )
-            ]
+            [dict(obs=obs, act=act, t=t, source=source, dt=dt, parameters=parameters, seed=seed, provenance=provenance)]
         )[0]
 
     def append_episodes(self, episodes: Sequence[Mapping]) -> list[int]:
