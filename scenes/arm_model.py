@@ -24,7 +24,6 @@ model", has the measured figures of the default recipe).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from collections.abc import Sequence
@@ -85,25 +84,8 @@ class ArmModelRecipe:
         model_cache.check_recipe(self, arm_datagen.CONTROL_DT)
 
     def data_description(self) -> dict:
-        """What the simulated episodes depend on (the data key hashes it)."""
-        import softsim
-
-        entry = self.entry
-        return {
-            "softsim": softsim.__version__,
-            "robot": entry.name,
-            "config": dataclasses.asdict(arm_datagen.CONFIG),
-            "control_dt": entry.control_dt,
-            "act_low": list(entry.act_spec.low),
-            "act_high": list(entry.act_spec.high),
-            "act_rate_limit": entry.act_rate_limit,
-            "excitation_hold": list(entry.excitation_hold),
-            "parameter_ranges": {k: list(v) for k, v in sorted(entry.parameter_ranges.items())},
-            "state_map": entry.states.name,
-            "seconds": self.seconds,
-            "world_count": self.world_count,
-            "seed": self.seed,
-        }
+        """What the simulated episodes depend on (the data key hashes it; :func:`scenes.model_cache.describe_data`)."""
+        return model_cache.describe_data(self, arm_datagen.CONFIG)
 
     @property
     def entry(self):
@@ -111,16 +93,8 @@ class ArmModelRecipe:
         return ROBOTS[self.robot]
 
     def description(self) -> dict:
-        """The whole recipe (the model key hashes it)."""
-        return {
-            "data": self.data_description(),
-            "episodes": self.episodes,
-            "epochs": list(self.epochs),
-            "horizons": list(self.horizons),
-            "hidden": list(self.hidden),
-            "lr": self.lr,
-            "batch_size": self.batch_size,
-        }
+        """The whole recipe (the model key hashes it; :func:`scenes.model_cache.describe`)."""
+        return model_cache.describe(self)
 
     @property
     def data_key(self) -> str:
@@ -201,25 +175,16 @@ def build_arm_model(
     recipe = ArmModelRecipe(
         episodes=episodes, seconds=seconds, epochs=epochs, horizons=horizons, hidden=hidden, seed=seed, robot=robot
     )
-    out = checkpoint_path(cache_dir, recipe)
-    if out.exists():
-        return out
-    say = print if progress else (lambda _line: None)
-    store, datagen_stats = model_cache.simulated_store(cache_dir, recipe, device=device, progress=progress)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(out.stem + ".training.pt")
-    result, train_cpu, train_wall = model_cache.train_recipe(store, recipe, out=partial, device=device, log=say)
-    report = {
-        "recipe": recipe.description(),
-        "datagen": datagen_stats,
-        "train_cpu_s": train_cpu,
-        "train_wall_s": train_wall,
-        "tip_rmse_m": {str(t): v for t, v in tip_rmse(result.horizon_rmse, arm_datagen.CONTROL_DT).items()},
-    }
-    model_cache.save_with_report(result, out, report, key="arm_model")
-    partial.unlink(missing_ok=True)
-    say(format_report(report))
-    return out
+    return model_cache.build(
+        cache_dir,
+        recipe,
+        key="arm_model",
+        rmse_name="tip_rmse_m",
+        rmse=tip_rmse,
+        format_report=format_report,
+        device=device,
+        progress=progress,
+    )
 
 
 def fine_tune_arm_model(

@@ -12,7 +12,6 @@ model", has the measured figures of the default recipe).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -24,6 +23,12 @@ POSITION = (0, 1)
 
 REPORT_TIMES = (1.0, 2.0, 5.0)
 """Prediction horizons [s] of the open-loop report (the issue's)."""
+
+
+def _datagen_config():
+    from softsim.fish import datagen
+
+    return datagen.DATAGEN_CONFIG
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -64,38 +69,12 @@ class FishModelRecipe:
         return datagen.ENTRY
 
     def data_description(self) -> dict:
-        """What the simulated episodes depend on (the data key hashes it)."""
-        import softsim
-        from softsim.fish import datagen
-
-        entry = self.entry
-        return {
-            "softsim": softsim.__version__,
-            "robot": entry.name,
-            "config": dataclasses.asdict(datagen.DATAGEN_CONFIG),
-            "control_dt": entry.control_dt,
-            "act_low": list(entry.act_spec.low),
-            "act_high": list(entry.act_spec.high),
-            "act_rate_limit": entry.act_rate_limit,
-            "excitation_hold": None if entry.excitation_hold is None else list(entry.excitation_hold),
-            "parameter_ranges": {k: list(v) for k, v in sorted(entry.parameter_ranges.items())},
-            "state_map": entry.states.name,
-            "seconds": self.seconds,
-            "world_count": self.world_count,
-            "seed": self.seed,
-        }
+        """What the simulated episodes depend on (the data key hashes it; :func:`scenes.model_cache.describe_data`)."""
+        return model_cache.describe_data(self, _datagen_config())
 
     def description(self) -> dict:
-        """The whole recipe (the model key hashes it)."""
-        return {
-            "data": self.data_description(),
-            "episodes": self.episodes,
-            "epochs": list(self.epochs),
-            "horizons": list(self.horizons),
-            "hidden": list(self.hidden),
-            "lr": self.lr,
-            "batch_size": self.batch_size,
-        }
+        """The whole recipe (the model key hashes it; :func:`scenes.model_cache.describe`)."""
+        return model_cache.describe(self)
 
 
 def position_rmse(horizon_rmse, dt: float, times: Sequence[float] = REPORT_TIMES) -> dict[float, float]:
@@ -128,25 +107,16 @@ def build_fish_model(cache_dir, *, recipe: FishModelRecipe | None = None, device
         ValueError: on a bad recipe.
     """
     recipe = recipe or FishModelRecipe()
-    out = model_cache.checkpoint_path(cache_dir, recipe)
-    if out.exists():
-        return out
-    say = print if progress else (lambda _line: None)
-    store, datagen_stats = model_cache.simulated_store(cache_dir, recipe, device=device, progress=progress)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(out.stem + ".training.pt")
-    result, train_cpu, train_wall = model_cache.train_recipe(store, recipe, out=partial, device=device, log=say)
-    report = {
-        "recipe": recipe.description(),
-        "datagen": datagen_stats,
-        "train_cpu_s": train_cpu,
-        "train_wall_s": train_wall,
-        "position_rmse_m": {str(t): v for t, v in position_rmse(result.horizon_rmse, recipe.entry.control_dt).items()},
-    }
-    model_cache.save_with_report(result, out, report, key="fish_model")
-    partial.unlink(missing_ok=True)
-    say(format_report(report))
-    return out
+    return model_cache.build(
+        cache_dir,
+        recipe,
+        key="fish_model",
+        rmse_name="position_rmse_m",
+        rmse=position_rmse,
+        format_report=format_report,
+        device=device,
+        progress=progress,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

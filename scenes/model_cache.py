@@ -27,9 +27,12 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
+    "build",
     "check_recipe",
     "checkpoint_path",
     "data_path",
+    "describe",
+    "describe_data",
     "digest",
     "group_rmse",
     "save_with_report",
@@ -87,6 +90,74 @@ def check_recipe(recipe, dt: float) -> None:
     object.__setattr__(recipe, "hidden", hidden)
     object.__setattr__(recipe, "seconds", float(recipe.seconds))
     object.__setattr__(recipe, "lr", float(recipe.lr))
+
+
+def describe_data(recipe, config) -> dict:
+    """What a recipe's simulated episodes depend on (the data key hashes it): the softsim version, the
+    robot's configuration ``config`` (a dataclass), its registry entry's period, input box, slew limit,
+    hold times, randomisation ranges and state map, and the recipe's episode length, batch size and seed."""
+    import dataclasses
+
+    import softsim
+
+    entry = recipe.entry
+    return {
+        "softsim": softsim.__version__,
+        "robot": entry.name,
+        "config": dataclasses.asdict(config),
+        "control_dt": entry.control_dt,
+        "act_low": list(entry.act_spec.low),
+        "act_high": list(entry.act_spec.high),
+        "act_rate_limit": entry.act_rate_limit,
+        "excitation_hold": None if entry.excitation_hold is None else list(entry.excitation_hold),
+        "parameter_ranges": {k: list(v) for k, v in sorted(entry.parameter_ranges.items())},
+        "state_map": entry.states.name,
+        "seconds": recipe.seconds,
+        "world_count": recipe.world_count,
+        "seed": recipe.seed,
+    }
+
+
+def describe(recipe) -> dict:
+    """The whole recipe (the model key hashes it): its data description and the training settings."""
+    return {
+        "data": recipe.data_description(),
+        "episodes": recipe.episodes,
+        "epochs": list(recipe.epochs),
+        "horizons": list(recipe.horizons),
+        "hidden": list(recipe.hidden),
+        "lr": recipe.lr,
+        "batch_size": recipe.batch_size,
+    }
+
+
+def build(cache_dir, recipe, *, key: str, rmse_name: str, rmse, format_report, device, progress: bool) -> Path:
+    """Build (or find in the cache) the recipe's model and return its checkpoint path.
+
+    Generates (or resumes) the simulated store, trains, and saves the checkpoint with its report
+    (``extra[key]`` and the ``.json`` beside it: the recipe, the measured times, and ``rmse_name``:
+    ``rmse(horizon_rmse, dt)``, ``{time [s]: error}``); ``format_report(report)`` is printed with
+    ``progress``.
+    """
+    out = checkpoint_path(cache_dir, recipe)
+    if out.exists():
+        return out
+    say = print if progress else (lambda _line: None)
+    store, datagen_stats = simulated_store(cache_dir, recipe, device=device, progress=progress)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.stem + ".training.pt")
+    result, train_cpu, train_wall = train_recipe(store, recipe, out=partial, device=device, log=say)
+    report = {
+        "recipe": recipe.description(),
+        "datagen": datagen_stats,
+        "train_cpu_s": train_cpu,
+        "train_wall_s": train_wall,
+        rmse_name: {str(t): v for t, v in rmse(result.horizon_rmse, recipe.entry.control_dt).items()},
+    }
+    save_with_report(result, out, report, key=key)
+    partial.unlink(missing_ok=True)
+    say(format_report(report))
+    return out
 
 
 def data_path(cache_dir, recipe) -> Path:
