@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 
+from softsim.scaleout import add_ray_option
+
 
 def add_cli(sub) -> None:
     """Register ``softsim run SCENE --trials N --out DIR [--device D] [--seed S] ...`` for every scene."""
@@ -53,15 +55,7 @@ def _scene_parser(scenes, name: str, *, help: str, description: str) -> argparse
         default=1,
         help="torch CPU threads (default 1: the plants step on a second core meanwhile, docs/scenes.md)",
     )
-    p.add_argument(
-        "--ray",
-        nargs="?",
-        const="",
-        default=None,
-        metavar="ADDRESS",
-        help="run the trials as tasks on the Ray cluster at ADDRESS (none: $RAY_ADDRESS, else a local cluster; "
-        "the same metrics as a local run); needs the ray extra",
-    )
+    add_ray_option(p, "run the trials (the same metrics as a local run)")
     p.add_argument("--ray-part", type=int, default=10, help="trials per Ray task (default 10; each controller's apart)")
     p.add_argument(
         "--processes",

@@ -28,6 +28,7 @@ import numpy as np
 
 from softsim.params import check_positive
 from softsim.paths import output_dir
+from softsim.scaleout import add_ray_option
 from softsim.spec import Spec
 
 # Robot name -> module that registers it on import. Kept here so `softsim datagen fish` works without
@@ -702,15 +703,7 @@ def add_cli(sub) -> None:
     p.add_argument(
         "--workers", type=int, default=None, help="batches simulated at once (default: CPU cores on cpu, 1 on CUDA)"
     )
-    p.add_argument(
-        "--ray",
-        nargs="?",
-        const="",
-        default=None,
-        metavar="ADDRESS",
-        help="simulate the batches as Ray tasks on the cluster at ADDRESS (none: $RAY_ADDRESS, else a local "
-        "cluster); needs the ray extra",
-    )
+    add_ray_option(p, "simulate the batches")
     p.add_argument("--task-cpus", type=float, default=1.0, help="CPUs per Ray task (default 1)")
     p.add_argument("--task-gpus", type=float, default=0.0, help="GPUs per Ray task, fractions allowed (default 0)")
     p.set_defaults(func=_run_cli)

@@ -18,10 +18,24 @@ import math
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 
-__all__ = ["RAY_MISSING", "cluster", "ordered_map", "ray_module"]
+__all__ = ["RAY_MISSING", "add_ray_option", "cluster", "ordered_map", "ray_module"]
 
 RAY_MISSING = "Ray is not installed: pip install 'softsim[ray]'"
 """The one-line error when Ray is asked for and absent."""
+
+
+def add_ray_option(parser, what: str) -> None:
+    """Add ``--ray [ADDRESS]`` to a command's parser: absent, None; alone, ``""`` ($RAY_ADDRESS, else a local
+    cluster); with an address, that address. ``what`` says what runs as tasks (for the help)."""
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help=f"{what} as tasks on the Ray cluster at ADDRESS (none: $RAY_ADDRESS, else a local cluster); "
+        "needs the ray extra",
+    )
 
 
 def ray_module():

@@ -15,6 +15,11 @@ from softsim.cli import main
 
 PERIOD_S = 0.02
 
+OURS_ON_THE_EMULATOR = dict(
+    plant="emulator", controllers=("sbmpc-cbf",), processes=1, progress=False, log=None, device="cpu", record=False
+)
+"""A scene's run of our controller alone on the emulator, quietly, in this process."""
+
 
 @pytest.fixture
 def one_thread():
@@ -51,13 +56,7 @@ def test_arm_obstacle_on_the_emulator_keeps_the_arm_off_the_post(tmp_path, one_t
         trials=1,
         out=tmp_path,
         seconds=9.0,
-        plant="emulator",
-        controllers=("sbmpc-cbf",),
-        processes=1,
-        progress=False,
-        log=None,
-        device="cpu",
-        record=False,
+        **OURS_ON_THE_EMULATOR,
     )
     assert metrics["plant"] == "emulator"
     check_links(metrics["links"], ("sbmpc-cbf",), round(9 / PERIOD_S))
@@ -73,13 +72,7 @@ def test_arm_fatigue_on_the_emulator_reports_the_links_of_both_cycle_counts(tmp_
         out=tmp_path,
         cycles=3000,
         seconds=0.5,
-        plant="emulator",
-        controllers=("sbmpc-cbf",),
-        processes=1,
-        progress=False,
-        log=None,
-        device="cpu",
-        record=False,
+        **OURS_ON_THE_EMULATOR,
     )
     assert metrics["plant"] == "emulator" and set(metrics["links"]) == {"0", "3000"}
     for links in metrics["links"].values():
