@@ -13,17 +13,16 @@ from hypothesis import strategies as st
 
 from softsim import datagen
 from softsim.datagen import (
-    EXCITATION_KINDS,
     RobotEntry,
     StateMap,
     episode_seed,
-    excitation,
     generate,
     get_robot,
     register_robot,
     robot_names,
 )
 from softsim.datasets import DatasetStore
+from softsim.excitation import EXCITATION_KINDS, excitation
 from softsim.spec import Spec
 
 DT = 0.05  # control period of the toy [s]
