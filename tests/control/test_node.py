@@ -104,19 +104,25 @@ def test_gradients_stay_finite_over_a_long_rollout():
     assert all(torch.isfinite(p.grad).all() for p in model.parameters())
 
 
+def _random_normalization(model: NeuralODE) -> None:
+    """Random, non-trivial normalisation statistics (draws in the order the tests always drew them)."""
+    n, m = model.state_dim, model.action_dim
+    model.set_normalization(
+        x_mean=torch.randn(n),
+        x_std=torch.rand(n) + 0.2,
+        u_mean=torch.randn(m),
+        u_std=torch.rand(m) + 0.2,
+        dxdt_mean=torch.randn(n),
+        dxdt_std=torch.rand(n) + 0.2,
+    )
+
+
 @pytest.mark.parametrize(("hidden", "substeps"), [((128, 128, 128), 1), ((32,), 3)])
 def test_inference_rollout_with_folded_normalisation_equals_the_differentiable_one(hidden, substeps):
     """Without autograd the rollout folds the normalisation into the layers: the same map, float rounding aside."""
     torch.manual_seed(4)
     model = NeuralODE(10, 4, dt=0.02, hidden=hidden, substeps=substeps)
-    model.set_normalization(
-        x_mean=torch.randn(10),
-        x_std=torch.rand(10) + 0.2,
-        u_mean=torch.randn(4),
-        u_std=torch.rand(4) + 0.2,
-        dxdt_mean=torch.randn(10),
-        dxdt_std=torch.rand(10) + 0.2,
-    )
+    _random_normalization(model)
     x0, U = torch.randn(64, 10), torch.randn(64, 20, 4)
     reference = model.rollout(x0, U)  # autograd on: the plain RK4 steps
     assert reference.requires_grad
@@ -132,14 +138,7 @@ def test_an_invariant_component_is_not_read_on_either_path_and_survives_a_checkp
     (a checkpoint without the key has none)."""
     torch.manual_seed(5)
     model = NeuralODE(6, 3, dt=0.1, hidden=(32, 32), invariant=(1, 0))
-    model.set_normalization(
-        x_mean=torch.randn(6),
-        x_std=torch.rand(6) + 0.2,
-        u_mean=torch.randn(3),
-        u_std=torch.rand(3) + 0.2,
-        dxdt_mean=torch.randn(6),
-        dxdt_std=torch.rand(6) + 0.2,
-    )
+    _random_normalization(model)
     assert model.invariant == (0, 1)
     x, u = torch.randn(16, 6), torch.randn(16, 3)
     moved = x.clone()
