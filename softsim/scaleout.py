@@ -132,6 +132,9 @@ def ordered_map(
     finally:  # an error, Ctrl-C or a caller that stopped early: nothing keeps running for nobody
         for ref in pending:
             ray.cancel(ref, force=True)
+        for ref in pending:  # collect their outcomes, so that Ray does not report them later as unhandled
+            with contextlib.suppress(Exception):
+                ray.get(ref, timeout=10)
 
 
 def _result(ray, ref):
