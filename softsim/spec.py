@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from softsim.tensors import is_tensor
+
 
 @dataclass(frozen=True)
 class Spec:
@@ -48,11 +50,15 @@ class Spec:
     def check(self, values, what: str = "value") -> np.ndarray:
         """Validate a ``(..., dim)`` array: right last axis, finite, inside ``[low, high]``.
 
-        Returns the values as a float64 array. Nothing is clamped: a component out of range raises.
+        Returns the values as a float64 array; a torch tensor is checked where it lives (on CUDA only
+        the verdict is read back) and returned as a float64 tensor on its device. Nothing is clamped: a
+        component out of range raises.
 
         Raises:
             ValueError: naming the first offending component, its value and its allowed range.
         """
+        if is_tensor(values):
+            return self._check_tensor(values, what)
         a = np.asarray(values, dtype=np.float64)
         if a.ndim == 0 or a.shape[-1] != self.dim:
             raise ValueError(f"{what} must have last axis {self.dim} ({', '.join(self.names)}), got shape {a.shape}")
@@ -62,8 +68,28 @@ class Spec:
         bad |= flat > self.high_array
         if bad.any():
             row, col = np.argwhere(bad)[0]
-            raise ValueError(
-                f"{what} {self.names[col]} = {float(flat[row, col])!r} {self.units[col]} is outside the allowed "
-                f"range [{self.low[col]}, {self.high[col]}] {self.units[col]}"
-            )
+            self._raise_outside(what, col, float(flat[row, col]))
         return a
+
+    def _check_tensor(self, values, what: str):
+        import torch
+
+        a = values.detach().to(torch.float64)
+        if a.ndim == 0 or a.shape[-1] != self.dim:
+            raise ValueError(
+                f"{what} must have last axis {self.dim} ({', '.join(self.names)}), got shape {tuple(a.shape)}"
+            )
+        flat = a.reshape(-1, self.dim)
+        bad = ~torch.isfinite(flat)
+        for col, (low, high) in enumerate(zip(self.low, self.high, strict=True)):  # scalar bounds: no upload
+            bad[:, col] |= (flat[:, col] < low) | (flat[:, col] > high)
+        if bool(bad.any()):
+            row, col = (int(i) for i in torch.nonzero(bad)[0])
+            self._raise_outside(what, col, float(flat[row, col]))
+        return a
+
+    def _raise_outside(self, what: str, col: int, value: float):
+        raise ValueError(
+            f"{what} {self.names[col]} = {value!r} {self.units[col]} is outside the allowed "
+            f"range [{self.low[col]}, {self.high[col]}] {self.units[col]}"
+        )

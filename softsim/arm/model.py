@@ -11,6 +11,7 @@ from softsim.arm.config import RodArmConfig
 from softsim.arm.kernels import TENDON_COUNT, RodParams
 from softsim.device import resolve_device, warp
 from softsim.params import per_world
+from softsim.tensors import is_tensor, write
 
 #: Parameters that may vary per world, with unit and allowed range; ``Model.from_config`` accepts each as
 #: a scalar or an array of shape (world_count,) (tendon_slack: (4,) or (world_count, 4)).
@@ -249,12 +250,18 @@ class Model:
     def set_commands(self, control: Control, commands) -> None:
         """Check and upload capstan angle commands, shape (world_count, 4) [rad].
 
+        ``commands`` may be a torch tensor on the model's device: it is checked and copied there (on CUDA
+        no command passes through the host).
+
         Raises:
             ValueError: wrong shape, a NaN, or an angle beyond +-capstan_angle_limit (never clamped).
         """
         from softsim.arm.observe import act_spec
 
         a = act_spec(self.config).check(commands, "capstan_angle_command")
+        if is_tensor(a):
+            write(control.capstan_angle_command, a, "capstan_angle_command")
+            return
         a = np.broadcast_to(a, (self.world_count, TENDON_COUNT)) if a.ndim == 1 else a
         if a.shape != (self.world_count, TENDON_COUNT):
             raise ValueError(f"capstan_angle_command must have shape ({self.world_count}, 4), got {a.shape}")

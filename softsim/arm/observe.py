@@ -16,6 +16,7 @@ import numpy as np
 from softsim.arm.config import CameraConfig, RodArmConfig
 from softsim.arm.kernels import TENDON_COUNT
 from softsim.spec import Spec
+from softsim.tensors import view
 
 _INF = float("inf")
 
@@ -139,10 +140,14 @@ def check_finite(state) -> None:
     x = state.node_position.numpy()
     bad = ~np.isfinite(x).all(axis=(1, 2)) | ~np.isfinite(state.capstan_angle.numpy()).all(axis=1)
     if bad.any():
-        raise FloatingPointError(
-            f"arm state is not finite in world(s) {np.flatnonzero(bad).tolist()}: the simulation diverged "
-            "(check dt against RodArmConfig.max_dt and the loads)"
-        )
+        _raise_not_finite(np.flatnonzero(bad).tolist())
+
+
+def _raise_not_finite(worlds: list[int]):
+    raise FloatingPointError(
+        f"arm state is not finite in world(s) {worlds}: the simulation diverged "
+        "(check dt against RodArmConfig.max_dt and the loads)"
+    )
 
 
 def observe(model, state, markers: Sequence[float] = ()) -> np.ndarray:
@@ -165,6 +170,24 @@ def observe(model, state, markers: Sequence[float] = ()) -> np.ndarray:
         return obs
     at = marker_positions(state.node_position.numpy(), markers)
     return np.concatenate([obs, at.reshape(obs.shape[0], -1)], axis=1)
+
+
+def observe_torch(model, state):
+    """:func:`observe` without markers, as a float64 torch tensor on the state's device.
+
+    The tip pose and capstan angles are read from the state's Warp arrays in place (``wp.to_torch``), so on
+    CUDA no per-world data passes through the host; the finiteness check reads back one flag.
+
+    Raises:
+        FloatingPointError: as :func:`observe`.
+    """
+    import torch
+
+    x, q, theta = (view(a) for a in (state.node_position, state.element_orientation, state.capstan_angle))
+    finite = torch.isfinite(x).flatten(1).all(dim=1) & torch.isfinite(theta).all(dim=1)
+    if not bool(finite.all()):
+        _raise_not_finite(torch.nonzero(~finite).flatten().tolist())
+    return torch.cat([x[:, -1], q[:, -1], theta], dim=1).to(torch.float64)
 
 
 class TipCamera:

@@ -9,9 +9,10 @@ import numpy as np
 
 from softsim.arm.config import CameraConfig, RodArmConfig
 from softsim.arm.model import Model
-from softsim.arm.observe import TipCamera, act_spec, check_markers, obs_spec, observe
+from softsim.arm.observe import TipCamera, act_spec, check_markers, obs_spec, observe, observe_torch
 from softsim.arm.solver import Solver
 from softsim.params import check_positive
+from softsim.tensors import host, is_tensor, namespace, torch_like
 
 MAX_TIP_SPEED = 10.0
 """Default plausibility bound on the tip's mean speed over one control period [m/s] (see :class:`ArmPlant`)."""
@@ -123,25 +124,66 @@ class ArmPlant:
                 ``max_tip_speed`` (the state stays as the step left it, for inspection).
         """
         self.model.set_commands(self._control, u)
+        truth = self._advance(observe)
+        return self.camera(truth)
+
+    def step_torch(self, u):
+        """:meth:`step` with torch tensors: ``u`` a tensor (world_count, 4) [rad] on the plant's device, the
+        observation a float64 tensor (world_count, 11) there.
+
+        Commands and observations stay on the device: on CUDA no per-world data passes through the host
+        (the checks read back one flag each; the first step after a reset uploads the rest tips). The
+        plant's checks are :meth:`step`'s. Needs a perfect camera (no noise, no latency) and no markers,
+        which the camera model keeps on the host.
+
+        Raises:
+            ValueError: as :meth:`step`, or the plant has markers or a camera with noise or latency.
+            FloatingPointError: as :meth:`step`.
+        """
+        if self.markers or self.camera.config.noise_std > 0.0 or self.camera.delay_steps > 0:
+            raise ValueError(
+                "step_torch needs a plant without markers and with a perfect camera (noise_std = 0, latency "
+                "below half a period): the camera model runs on the host; use step"
+            )
+        self.model.set_commands(self._control, u)
+        return self._advance(lambda model, state, markers: observe_torch(model, state))
+
+    def _advance(self, observe_state):
+        """Step the solver over one period, check the tips' speed, and return the true observation."""
         self.solver.step(self.model, self.state, self._next, self._control, self.sim_dt, self.substeps)
         self.state, self._next = self._next, self.state
         self.time += self.control_dt
-        truth = observe(self.model, self.state, self.markers)
+        truth = observe_state(self.model, self.state, self.markers)
         tip = truth[:, :3]
+        last = self._tip
+        if is_tensor(tip) and not is_tensor(last):
+            last = self._tip = torch_like(last, tip)
+        elif is_tensor(last) and not is_tensor(tip):
+            last = self._tip = host(last)
         if self.max_tip_speed is not None:
-            speed = np.linalg.norm(tip - self._tip, axis=1) / self.control_dt
-            fast = np.flatnonzero(speed > self.max_tip_speed)
-            if fast.size:
-                w = int(fast[np.argmax(speed[fast])])
+            speed = namespace(tip).linalg.norm(tip - last, axis=1) / self.control_dt
+            fast = speed > self.max_tip_speed
+            if bool(fast.any()):
+                w = int(speed.argmax())
                 raise FloatingPointError(
-                    f"arm world {w}: the tip moved {1e3 * speed[w] * self.control_dt:.1f} mm in one "
-                    f"{1e3 * self.control_dt:g} ms period ({speed[w]:.1f} m/s > max_tip_speed = "
-                    f"{self.max_tip_speed:g} m/s) at t = {self.time:.3f} s ({fast.size} world(s) in all): "
+                    f"arm world {w}: the tip moved {1e3 * float(speed[w]) * self.control_dt:.1f} mm in one "
+                    f"{1e3 * self.control_dt:g} ms period ({float(speed[w]):.1f} m/s > max_tip_speed = "
+                    f"{self.max_tip_speed:g} m/s) at t = {self.time:.3f} s ({int(fast.sum())} world(s) in all): "
                     f"not a plausible motion of the arm (e.g. the rod flipped over, docs/learning.md 'The "
                     f"flip'); use gentler commands or a smaller solver dt"
                 )
-        self._tip = tip.copy()
-        return self.camera(truth)
+        self._tip = tip.clone() if is_tensor(tip) else tip.copy()
+        return truth
+
+    def restart_tips(self, worlds, tips) -> None:
+        """Set the last tip positions [m] of ``worlds`` (indices) to ``tips`` (len(worlds), 3), for worlds
+        whose state was put back to a recorded one: the next step's speed check measures from there.
+        Host arrays or torch tensors on the plant's device."""
+        if is_tensor(tips) and not is_tensor(self._tip):
+            self._tip = torch_like(self._tip, tips)
+        elif is_tensor(self._tip) and not is_tensor(tips):
+            self._tip = host(self._tip).copy()
+        self._tip[worlds] = tips
 
     def node_positions(self) -> np.ndarray:
         """Current node positions [m], shape (world_count, node_count, 3) (for visualisation)."""

@@ -18,6 +18,7 @@ from softsim.cockroach.config import (
 )
 from softsim.device import resolve_device, warp
 from softsim.params import per_world
+from softsim.tensors import is_tensor, write
 
 MECHANICAL_PARAMETERS = ("mass", "inertia", "leg_length", "leg_stiffness", "cop_offset", "touchdown_angle")
 """Per-world parameters of the LLS mechanics; shared by every world unless overridden."""
@@ -196,6 +197,9 @@ class Control:
         Raises:
             ValueError: on a non-integer or unknown code, a wrong shape, or a current outside the range.
         """
+        if is_tensor(stimulus):
+            self._set_tensors(stimulus, amplitude)
+            return
         n = self.stimulus.shape[0]
         codes, amps = np.asarray(stimulus, dtype=np.float64), np.asarray(amplitude, dtype=np.float64)
         for name, a in (("stimulus", codes), ("amplitude", amps)):
@@ -221,6 +225,31 @@ class Control:
         amps = np.where(active, amps, 0.0)
         self.stimulus.assign(codes.astype(np.int32))
         self.amplitude.assign(amps.astype(np.float32))
+
+    def _set_tensors(self, stimulus, amplitude) -> None:
+        """:meth:`set` from torch tensors of shape (world_count,) on the device: checked and written there
+        (on CUDA only the checks' verdicts are read back)."""
+        import torch
+
+        codes, amps = stimulus.to(torch.float64), amplitude.to(torch.float64)
+        valid_codes = torch.isin(codes, torch.arange(len(Stimulus), dtype=torch.float64, device=codes.device))
+        if not bool(valid_codes.all()):
+            i = int(torch.nonzero(~valid_codes)[0])
+            raise ValueError(
+                f"stimulus[{i}] = {float(codes[i])!r} is not a stimulus code; use 0 (none), 1 (left antenna), "
+                f"2 (right antenna) or 3 (cerci)"
+            )
+        active = codes != 0
+        lo, hi = VALID_AMPLITUDE_UA
+        bad = active & ~((amps >= lo) & (amps <= hi))
+        if bool(bad.any()):
+            i = int(torch.nonzero(bad)[0])
+            raise ValueError(
+                f"amplitude[{i}] = {float(amps[i])!r} uA is outside the range [{lo}, {hi}] uA on which the "
+                f"stimulus-response model is valid (calibrated on 50-150 uA)"
+            )
+        write(self.stimulus, codes.to(torch.int32), "stimulus")
+        write(self.amplitude, torch.where(active, amps, 0.0), "amplitude")
 
 
 def sample_random_effects(config: CockroachConfig, world_count: int, seed: int) -> dict[str, np.ndarray]:

@@ -12,6 +12,7 @@ import numpy as np
 from softsim.cockroach.config import VALID_AMPLITUDE_UA, Stimulus
 from softsim.cockroach.model import Model, State
 from softsim.spec import Spec
+from softsim.tensors import is_tensor, view
 
 OBS_SPEC = Spec(
     names=("x", "y", "heading"),
@@ -41,6 +42,15 @@ def observe(model: Model, state: State) -> np.ndarray:
     return np.column_stack([pos[:, 0], pos[:, 1], heading])
 
 
+def observe_torch(model: Model, state: State):
+    """:func:`observe` as a float64 torch tensor (world_count, 3) on the state's device, read from the
+    state's Warp arrays in place (on CUDA no per-world data passes through the host)."""
+    import torch
+
+    pos, heading = view(state.body_position).to(torch.float64), view(state.body_heading).to(torch.float64)
+    return torch.column_stack([pos[:, 0], pos[:, 1], heading])
+
+
 def decode_action(u) -> tuple[np.ndarray, np.ndarray]:
     """Check actions against :data:`ACT_SPEC` and split them into codes and currents.
 
@@ -55,7 +65,9 @@ def decode_action(u) -> tuple[np.ndarray, np.ndarray]:
     """
     u = ACT_SPEC.check(u, "action")
     if u.ndim != 2:
-        raise ValueError(f"action must have shape (world_count, 2), got {u.shape}")
+        raise ValueError(f"action must have shape (world_count, 2), got {tuple(u.shape)}")
+    if is_tensor(u):  # checked on its device; the codes stay float64 there, whole numbers
+        return (u[:, 0] + 0.5).floor(), u[:, 1].clone()
     codes = np.floor(u[:, 0] + 0.5).astype(np.int32)  # nearest code, halves up
     return codes, u[:, 1].copy()
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from softsim.cockroach.config import CockroachConfig
 from softsim.cockroach.model import BEHAVIOUR_FIELDS, Model
-from softsim.cockroach.observe import ACT_SPEC, OBS_SPEC, decode_action, observe
+from softsim.cockroach.observe import ACT_SPEC, OBS_SPEC, decode_action, observe, observe_torch
 from softsim.cockroach.solver import Solver
 from softsim.params import check_positive
 
@@ -142,10 +142,28 @@ class CockroachPlant:
             raise ValueError(f"action must have shape ({self.world_count}, {ACT_SPEC.dim}), got {u.shape}")
         codes, amplitude = decode_action(u)
         self.control.set(codes, amplitude)
+        self._advance()
+        return observe(self.model, self.state_0)
+
+    def step_torch(self, u):
+        """:meth:`step` with torch tensors: ``u`` a tensor (world_count, 2) on the plant's device, the
+        observations a float64 tensor (world_count, 3) there (on CUDA no per-world data passes through the
+        host; the checks read back one flag each).
+
+        Raises:
+            ValueError: as :meth:`step`.
+        """
+        if tuple(u.shape) != (self.world_count, ACT_SPEC.dim):
+            raise ValueError(f"action must have shape ({self.world_count}, {ACT_SPEC.dim}), got {tuple(u.shape)}")
+        codes, amplitude = decode_action(u)
+        self.control.set(codes, amplitude)
+        self._advance()
+        return observe_torch(self.model, self.state_0)
+
+    def _advance(self) -> None:
         self.solver.step(self.model, self.state_0, self.state_1, self.control, self.solver_dt, self.substeps)
         self.state_0, self.state_1 = self.state_1, self.state_0
         self.time += self.control_dt
-        return observe(self.model, self.state_0)
 
     def observe(self) -> np.ndarray:
         """Current observations (world_count, 3)."""

@@ -30,6 +30,7 @@ from softsim.envs.core import SoftsimEnv, SoftsimVectorEnv, Task, metadata
 from softsim.envs.render import circle, finish_axes
 from softsim.params import check_nonnegative, check_positive
 from softsim.spec import Spec
+from softsim.tensors import host
 
 _INF = math.inf
 
@@ -76,6 +77,7 @@ class ArmReach(Task):
             at most half the arm's rest length.
         action_cost: weight [m/rad^2] of the squared commands in the reward.
         config: the arm (``RodArmConfig()`` by default).
+        array_backend: ``"numpy"`` or ``"torch"`` (see :class:`softsim.envs.core.Task`).
 
     Raises:
         ValueError: on a bad option.
@@ -93,6 +95,7 @@ class ArmReach(Task):
         target_radius: float = 0.05,
         action_cost: float = 1.0e-4,
         config: RodArmConfig | None = None,
+        array_backend: str = "numpy",
     ):
         self.config = config if config is not None else RodArmConfig()
         self.tolerance = check_positive("tolerance", tolerance, "m")
@@ -101,9 +104,9 @@ class ArmReach(Task):
         self.task_spec = Spec(
             names=("target_x", "target_y", "target_z"), units=("m",) * 3, low=(-_INF,) * 3, high=(_INF,) * 3
         )
-        super().__init__(world_count, device=device, time_limit=time_limit)
+        super().__init__(world_count, device=device, time_limit=time_limit, array_backend=array_backend)
         base = np.asarray(self.config.base_position, dtype=np.float64)
-        rest = self._start_obs[0, :3]
+        rest = host(self._start_obs[0, :3])
         self.rest_length = float(np.linalg.norm(rest - base))
         """Base-to-tip distance of the arm hanging at rest [m]."""
         if self.target_radius > 0.5 * self.rest_length:
@@ -117,7 +120,7 @@ class ArmReach(Task):
         e1 = helper - np.dot(helper, self._axis) * self._axis
         self._e1 = e1 / np.linalg.norm(e1)
         self._e2 = np.cross(self._axis, self._e1)
-        self.target = np.zeros((self.world_count, 3))
+        self.target = self.zeros(self.world_count, 3)
         """Target position of every world [m], lab frame."""
 
     def _build_plant(self) -> ArmPlant:
@@ -126,51 +129,52 @@ class ArmReach(Task):
     def _plant_state(self):
         return self.plant.state
 
-    def _after_restore(self, worlds: np.ndarray) -> None:
+    def _after_restore(self, worlds) -> None:
         # ArmPlant keeps the last true tip for its plausibility check (max_tip_speed); a restarted world's
         # must be its start tip (the camera is perfect, so the observed tip is the true one).
-        self.plant._tip[worlds] = self._start_obs[worlds, :3]
+        self.plant.restart_tips(worlds, self._start_obs[worlds, :3])
 
-    def _draw(self, worlds: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
+    def _draw(self, worlds, rngs: Sequence[np.random.Generator]) -> None:
         draws = np.array([rng.random(2) for rng in rngs]).reshape(len(worlds), 2)
         lateral = self.target_radius * np.sqrt(draws[:, 0])  # uniform over the disc's area
         direction = 2.0 * np.pi * draws[:, 1]
         theta = arc_parameter(lateral, self.rest_length)
         along = self.rest_length * np.sinc(theta / np.pi)  # length sin(theta) / theta
         sideways = np.cos(direction)[:, None] * self._e1 + np.sin(direction)[:, None] * self._e2
-        self.target[worlds] = self._base + along[:, None] * self._axis + lateral[:, None] * sideways
+        self.target[worlds] = self.asarray(self._base + along[:, None] * self._axis + lateral[:, None] * sideways)
 
-    def _begin(self, worlds: np.ndarray) -> None:
+    def _begin(self, worlds) -> None:
         pass  # the reward needs no per-episode state beyond the target
 
-    def _task_obs(self) -> np.ndarray:
-        return self.target.copy()
+    def _task_obs(self):
+        return self._copy(self.target)
 
-    def distance(self) -> np.ndarray:
-        """Tip-to-target distance of every world [m]."""
-        return np.linalg.norm(self.robot_obs[:, :3] - self.target, axis=1)
+    def distance(self):
+        """Tip-to-target distance of every world [m] (an array of the task's kind)."""
+        return self.xp.linalg.norm(self.robot_obs[:, :3] - self.target, axis=1)
 
-    def _score(self, actions: np.ndarray):
+    def _score(self, actions):
         distance = self.distance()
-        reward = -(distance + self.action_cost * np.sum(actions * actions, axis=1))
+        reward = -(distance + self.action_cost * (actions * actions).sum(axis=1))
         return reward, distance < self.tolerance, {"distance": distance}
 
     def draw_top(self, ax) -> None:
         nodes = self.plant.node_positions()[0]
-        rest = self._start_obs[0, :2]
+        rest = host(self._start_obs[0, :2])
         circle(ax, rest, self.target_radius, color="0.7", linestyle="--", linewidth=0.8)
         trail = np.array(self.trail)
         ax.plot(trail[:, 0], trail[:, 1], color="tab:orange", linewidth=0.8)
         ax.plot(nodes[:, 0], nodes[:, 1], color="0.3", linewidth=2.0)
         ax.plot(*self._base[:2], marker="s", color="0.3")
         ax.plot(*nodes[-1, :2], marker="o", color="tab:blue")
-        circle(ax, self.target[0, :2], self.tolerance, color="tab:green")
-        ax.plot(*self.target[0, :2], marker="+", color="tab:green")
+        target = host(self.target[0])
+        circle(ax, target[:2], self.tolerance, color="tab:green")
+        ax.plot(*target[:2], marker="+", color="tab:green")
         span = 1.3 * self.target_radius
         ax.set_xlim(rest[0] - span, rest[0] + span)
         ax.set_ylim(rest[1] - span, rest[1] + span)
-        t = self.elapsed[0] * self.control_dt
-        finish_axes(ax, f"arm-reach, world 0\nt = {t:.2f} s, distance {1e3 * self.distance()[0]:.1f} mm")
+        t = int(self.elapsed[0]) * self.control_dt
+        finish_axes(ax, f"arm-reach, world 0\nt = {t:.2f} s, distance {1e3 * float(self.distance()[0]):.1f} mm")
 
     def make_recorder(self, path: Path):
         from softsim.viz import ArmRecorder
@@ -180,8 +184,8 @@ class ArmReach(Task):
     def log_frame(self, recorder, frame: int, time: float) -> None:
         tension = self.plant.state.tendon_tension.numpy()[0]
         recorder.log_arm(frame, time, self.plant.node_positions()[0], tension)
-        recorder.log_points("target", [self.target[0]], radius=self.tolerance, color=[60, 180, 75])
-        recorder.log_scalars("distance", self.distance()[0])
+        recorder.log_points("target", [host(self.target[0])], radius=self.tolerance, color=[60, 180, 75])
+        recorder.log_scalars("distance", float(self.distance()[0]))
 
 
 class ArmReachVectorEnv(SoftsimVectorEnv):

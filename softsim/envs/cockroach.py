@@ -22,6 +22,7 @@ from softsim.envs.core import SoftsimEnv, SoftsimVectorEnv, Task, metadata, writ
 from softsim.envs.render import PlanarRecorder, finish_axes
 from softsim.params import check_positive, check_scalar
 from softsim.spec import Spec
+from softsim.tensors import host
 
 
 class CockroachCorridor(Task):
@@ -46,6 +47,7 @@ class CockroachCorridor(Task):
         max_corridor_angle: largest corridor heading [rad] relative to the animal's start heading, in
             [0, pi).
         config: the animal (``CockroachConfig()``, the legged template, by default).
+        array_backend: ``"numpy"`` or ``"torch"`` (see :class:`softsim.envs.core.Task`).
 
     Raises:
         ValueError: on a bad option.
@@ -62,6 +64,7 @@ class CockroachCorridor(Task):
         half_width: float = 0.1,
         max_corridor_angle: float = math.pi / 6.0,
         config: CockroachConfig | None = None,
+        array_backend: str = "numpy",
     ):
         self.config = config if config is not None else CockroachConfig()
         self.half_width = check_positive("half_width", half_width, "m")
@@ -75,11 +78,11 @@ class CockroachCorridor(Task):
             high=(self.max_corridor_angle, math.inf),
         )
         self._effects = None
-        super().__init__(world_count, device=device, time_limit=time_limit)
-        self.corridor_heading = np.zeros(self.world_count)
+        super().__init__(world_count, device=device, time_limit=time_limit, array_backend=array_backend)
+        self.corridor_heading = self.zeros(self.world_count)
         """Heading of every world's corridor [rad]."""
-        self._stream = np.zeros(self.world_count, dtype=np.uint32)
-        self._progress = np.zeros(self.world_count)
+        self._stream = np.zeros(self.world_count, dtype=np.uint32)  # host: written only into restarted worlds
+        self._progress = self.zeros(self.world_count)
 
     def _build_plant(self) -> CockroachPlant:
         effects = {} if self._effects is None else self._effects
@@ -95,8 +98,8 @@ class CockroachCorridor(Task):
     def _plant_state(self):
         return self.plant.state_0
 
-    def _reseed(self, worlds: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
-        if worlds.size != self.world_count:
+    def _reseed(self, worlds, rngs: Sequence[np.random.Generator]) -> None:
+        if len(worlds) != self.world_count:
             raise ValueError("new animals are drawn for every world at once (on a seeded reset)")
         draws = [sample_random_effects(self.config, 1, int(rng.integers(0, 2**31 - 1))) for rng in rngs]
         self._effects = {
@@ -105,39 +108,42 @@ class CockroachCorridor(Task):
         self.plant = self._build_plant()
         self._record_start()
 
-    def _draw(self, worlds: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
-        for w, rng in zip(worlds, rngs, strict=True):
-            self.corridor_heading[w] = rng.uniform(-self.max_corridor_angle, self.max_corridor_angle)
-            self._stream[w] = rng.integers(0, 2**32, dtype=np.uint32)
+    def _draw(self, worlds, rngs: Sequence[np.random.Generator]) -> None:
+        headings, streams = [], []
+        for rng in rngs:
+            headings.append(rng.uniform(-self.max_corridor_angle, self.max_corridor_angle))
+            streams.append(rng.integers(0, 2**32, dtype=np.uint32))
+        self.corridor_heading[worlds] = self.asarray(headings)
+        self._stream[host(worlds)] = streams
 
-    def _after_restore(self, worlds: np.ndarray) -> None:
+    def _after_restore(self, worlds) -> None:
         # The restored state carries the animal's start stream; each episode gets its own (a Warp random
         # state is any uint32).
         write_rows(self.plant.state_0.rng, worlds, self._stream[worlds])
 
-    def _frame(self) -> tuple[np.ndarray, np.ndarray]:
+    def _frame(self):
         """(progress, lateral offset) [m] of every world in its corridor's frame."""
         d = self.robot_obs[:, :2] - self._start_obs[:, :2]
-        c, s = np.cos(self.corridor_heading), np.sin(self.corridor_heading)
+        c, s = self.xp.cos(self.corridor_heading), self.xp.sin(self.corridor_heading)
         return d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
 
-    def _begin(self, worlds: np.ndarray) -> None:
+    def _begin(self, worlds) -> None:
         self._progress[worlds] = self._frame()[0][worlds]
 
-    def _task_obs(self) -> np.ndarray:
-        return np.column_stack([self.corridor_heading, self._frame()[1]])
+    def _task_obs(self):
+        return self.xp.column_stack([self.corridor_heading, self._frame()[1]])
 
-    def _score(self, actions: np.ndarray):
+    def _score(self, actions):
         progress, lateral = self._frame()
         reward = progress - self._progress
         self._progress = progress
         info = {"progress": progress, "lateral_offset": lateral}
-        return reward, np.abs(lateral) > self.half_width, info
+        return reward, abs(lateral) > self.half_width, info
 
     def _corridor(self, length: float) -> np.ndarray:
         """World 0's corridor outline from 0.1 m behind the start to ``length`` ahead [m], shape (5, 2)."""
-        start = self._start_obs[0, :2]
-        a = self.corridor_heading[0]
+        start = host(self._start_obs[0, :2])
+        a = float(self.corridor_heading[0])
         along, normal = np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
         corners = [(-0.1, -1.0), (length, -1.0), (length, 1.0), (-0.1, 1.0), (-0.1, -1.0)]
         return np.array([start + s * along + side * self.half_width * normal for s, side in corners])
@@ -149,7 +155,7 @@ class CockroachCorridor(Task):
         ax.fill(corridor[:, 0], corridor[:, 1], color="tab:green", alpha=0.15)
         ax.plot(corridor[:, 0], corridor[:, 1], color="tab:green", linewidth=0.8)
         ax.plot(trail[:, 0], trail[:, 1], color="tab:orange", linewidth=0.8)
-        x, y, heading = self.robot_obs[0, :3]
+        x, y, heading = host(self.robot_obs[0, :3])
         ax.annotate(
             "",
             xy=(x + 0.05 * math.cos(heading), y + 0.05 * math.sin(heading)),
@@ -160,7 +166,7 @@ class CockroachCorridor(Task):
         low, high = points.min(axis=0) - 0.05, points.max(axis=0) + 0.05
         ax.set_xlim(low[0], high[0])
         ax.set_ylim(low[1], high[1])
-        t = self.elapsed[0] * self.control_dt
+        t = int(self.elapsed[0]) * self.control_dt
         progress, lateral = (float(v[0]) for v in self._frame())
         finish_axes(
             ax, f"cockroach-corridor, world 0\nt = {t:.1f} s, progress {progress:.2f} m, offset {lateral:+.2f} m"
@@ -174,7 +180,7 @@ class CockroachCorridor(Task):
         progress, lateral = (float(v[0]) for v in self._frame())
         recorder.lines("corridor", [self._corridor(max(0.5, progress + 0.2))], color=[60, 180, 75], radius=0.003)
         recorder.lines("cockroach/trail", [np.array(self.trail)], color=[255, 127, 14], radius=0.002)
-        x, y, heading = self.robot_obs[0, :3]
+        x, y, heading = host(self.robot_obs[0, :3])
         recorder.arrow(
             "cockroach/body", (x, y), (0.05 * math.cos(heading), 0.05 * math.sin(heading)), color=[31, 119, 180]
         )

@@ -38,6 +38,7 @@ from gymnasium.vector.utils import batch_space
 from softsim.device import resolve_device, warp
 from softsim.params import check_positive
 from softsim.spec import Spec
+from softsim.tensors import host, is_tensor, namespace, torch_like, view
 
 RENDER_MODES = ("rgb_array", "rerun")
 """Render modes of every env: a matplotlib top view of world 0 as an (H, W, 3) uint8 array, or a rerun
@@ -65,43 +66,55 @@ def box(spec: Spec) -> spaces.Box:
     return spaces.Box(low=spec.low_array, high=spec.high_array, dtype=np.float64)
 
 
-def check_actions(spec: Spec, actions, world_count: int | None) -> np.ndarray:
+def check_actions(spec: Spec, actions, world_count: int | None, *, keep_tensor: bool = False):
     """Check actions against the action space; nothing is clipped.
 
     Args:
         spec: the action spec (its bounds are the action space's).
         actions: one action per world, shape (world_count, dim); with ``world_count`` None, one action of
-            shape (dim,). A torch tensor is accepted and copied to the host.
+            shape (dim,). A torch tensor is copied to the host, unless ``keep_tensor``.
         world_count: number of worlds, or None for a single env.
+        keep_tensor: check a torch tensor where it lives and return a float64 tensor there (on CUDA only
+            the verdict is read back).
 
     Returns:
-        The actions as a new float64 array.
+        The actions as a new float64 array (or tensor).
 
     Raises:
         ValueError: a wrong shape, a component that is NaN or infinite, or one outside the space's bounds;
             the message names the world, the component, its value and the bound.
     """
-    if hasattr(actions, "detach"):  # a torch tensor, on any device
-        actions = actions.detach().cpu().numpy()
-    a = np.array(actions, dtype=np.float64, copy=True)
+    tensor = is_tensor(actions)
+    if tensor and not keep_tensor:
+        actions, tensor = actions.detach().cpu().numpy(), False
+    xp = namespace(actions)
+    a = actions.detach().to(xp.float64, copy=True) if tensor else np.array(actions, dtype=np.float64, copy=True)
     want = (spec.dim,) if world_count is None else (world_count, spec.dim)
-    if a.shape != want:
-        raise ValueError(f"actions must have shape {want} ({', '.join(spec.names)}), got {a.shape}")
+    if tuple(a.shape) != want:
+        raise ValueError(f"actions must have shape {want} ({', '.join(spec.names)}), got {tuple(a.shape)}")
     rows = a.reshape(-1, spec.dim)
     low, high = spec.low_array, spec.high_array
-    bad = ~np.isfinite(rows) | (rows < low) | (rows > high)
-    if bad.any():
+    if tensor:
+        bad = ~xp.isfinite(rows)
+        for col in range(spec.dim):  # scalar bounds: nothing uploaded
+            bad[:, col] |= (rows[:, col] < spec.low[col]) | (rows[:, col] > spec.high[col])
+        if not bool(bad.any()):
+            return a
+        row, col = (int(i) for i in xp.nonzero(bad)[0])
+    else:
+        bad = ~np.isfinite(rows) | (rows < low) | (rows > high)
+        if not bad.any():
+            return a
         row, col = (int(i) for i in np.argwhere(bad)[0])
-        value, unit = float(rows[row, col]), spec.units[col]
-        where = "" if world_count is None else f"world {row}: "
-        if not math.isfinite(value):
-            why = "is not finite"
-        elif value < low[col]:
-            why = f"is below the action space's lower bound {spec.low[col]!r} {unit}"
-        else:
-            why = f"is above the action space's upper bound {spec.high[col]!r} {unit}"
-        raise ValueError(f"{where}action {spec.names[col]} = {value!r} {unit} {why} (actions are never clipped)")
-    return a
+    value, unit = float(rows[row, col]), spec.units[col]
+    where = "" if world_count is None else f"world {row}: "
+    if not math.isfinite(value):
+        why = "is not finite"
+    elif value < low[col]:
+        why = f"is below the action space's lower bound {spec.low[col]!r} {unit}"
+    else:
+        why = f"is above the action space's upper bound {spec.high[col]!r} {unit}"
+    raise ValueError(f"{where}action {spec.names[col]} = {value!r} {unit} {why} (actions are never clipped)")
 
 
 def world_seeds(seed, world_count: int) -> list[int | None]:
@@ -132,16 +145,25 @@ def world_seeds(seed, world_count: int) -> list[int | None]:
     return [None if s is None else int(s) for s in seeds]
 
 
-def write_rows(arr, rows: np.ndarray, values: np.ndarray) -> None:
+def write_rows(arr, rows, values) -> None:
     """Write ``values`` into rows ``rows`` of the leading (world) axis of a Warp array.
 
-    On the CPU the write goes through the host view Warp shares; on CUDA the array makes a round trip
-    through the host.
+    Host ``rows`` and ``values`` go through the host view Warp shares on the CPU and make a round trip
+    through the host on CUDA. With torch ``rows`` (on the array's device) the rows are written there in
+    place: torch ``values`` as they are, host ``values`` uploaded first (uint32 ones as the int32 of the
+    same bits, as :func:`softsim.tensors.view` shows such an array).
     """
-    host = arr.numpy()
-    host[rows] = values
+    if is_tensor(rows) or is_tensor(values):
+        target = view(arr)
+        if not is_tensor(values):
+            values = np.asarray(values)
+            values = torch_like(values.view(np.int32) if values.dtype == np.uint32 else values, target)
+        target[rows] = values
+        return
+    host_view = arr.numpy()
+    host_view[rows] = values
     if not arr.device.is_cpu:
-        arr.assign(host)
+        arr.assign(host_view)
 
 
 def _state_arrays(state) -> dict[str, Any]:
@@ -157,14 +179,21 @@ class Task(ABC):
     (``task_spec``, set before ``Task.__init__`` runs) and implement the hooks below. The environments
     call :meth:`start`, :meth:`rewind`, :meth:`advance` and :meth:`observation` only.
 
+    The task's per-world arrays live in :attr:`xp`'s arrays: numpy on the host, or, with ``array_backend =
+    "torch"``, torch tensors on the plant's device, where the plant's ``step_torch`` takes the actions and
+    gives the observations. Subclasses allocate them with :meth:`zeros` and :meth:`asarray` and compute
+    with ``self.xp``, so one implementation serves both; world indices reach the hooks as an index of the
+    same kind.
+
     Args:
         world_count: number of worlds.
         device: Warp device (see :func:`softsim.device.resolve_device`).
         time_limit: episode length [s]; an episode is truncated after ``round(time_limit / control_dt)``
             steps (at least one).
+        array_backend: ``"numpy"`` or ``"torch"`` (see above).
 
     Raises:
-        ValueError: on a bad world count or time limit.
+        ValueError: on a bad world count, time limit or array backend.
     """
 
     name: ClassVar[str]
@@ -172,12 +201,25 @@ class Task(ABC):
     task_spec: Spec
     """The task's components appended to the robot's observation."""
 
-    def __init__(self, world_count: int, *, device: str | None, time_limit: float):
+    def __init__(self, world_count: int, *, device: str | None, time_limit: float, array_backend: str = "numpy"):
         if isinstance(world_count, bool) or not isinstance(world_count, int | np.integer) or world_count < 1:
             raise ValueError(f"num_envs = {world_count!r} must be an integer >= 1")
+        if array_backend not in ARRAY_BACKENDS:
+            raise ValueError(f"array_backend = {array_backend!r}; choose one of {ARRAY_BACKENDS}")
         self.world_count = int(world_count)
         self.device = resolve_device(device)
         self.time_limit = check_positive("time_limit", time_limit, "s")
+        self.array_backend = array_backend
+        if array_backend == "torch":
+            import torch
+
+            self.xp = torch
+            """The namespace of the task's arrays: ``numpy`` or ``torch``."""
+            self._torch_device = torch.device(self.device)
+        else:
+            self.xp = np
+        self.keep_trail = True
+        """Record world 0's path for rendering (one host read of world 0 per step)."""
         self.plant = self._build_plant()
         self.control_dt = float(self.plant.dt)
         """Control period [s]: one env step."""
@@ -187,14 +229,39 @@ class Task(ABC):
         self.act_spec: Spec = self.plant.act_spec
         self.obs_spec = join_specs(self.robot_spec, self.task_spec)
         """Spec of the env's observation: the robot's components, then the task's."""
-        self.rest_action = np.clip(0.0, self.act_spec.low_array, self.act_spec.high_array)
+        self.rest_action = self.asarray(np.clip(0.0, self.act_spec.low_array, self.act_spec.high_array))
         """The action a world gets in the step that restarts it (its result is discarded): 0 clipped into
         the action space."""
-        self.elapsed = np.zeros(self.world_count, dtype=np.int64)
+        self.elapsed = self.zeros(self.world_count, dtype="int64")
         """Steps since each world's episode started."""
         self.trail: list[np.ndarray] = []
         """Horizontal positions (x, y) [m] of world 0 since its episode started (for rendering)."""
         self._record_start()
+
+    # ------------------------------------------------------------------------------------------ arrays
+
+    def asarray(self, values, dtype: str = "float64"):
+        """Host ``values`` as an array of the task's kind (a tensor on the plant's device for torch)."""
+        if self.xp is np:
+            return np.array(values, dtype=dtype, copy=True)
+        return self.xp.as_tensor(np.asarray(values), dtype=getattr(self.xp, dtype), device=self._torch_device)
+
+    def zeros(self, *shape: int, dtype: str = "float64"):
+        """Zeros of the task's kind, shape ``shape``."""
+        if self.xp is np:
+            return np.zeros(shape, dtype=dtype)
+        return self.xp.zeros(shape, dtype=getattr(self.xp, dtype), device=self._torch_device)
+
+    def index(self, worlds):
+        """World indices of the task's kind."""
+        return self.asarray(host(worlds), dtype="int64")
+
+    def as_float(self, values):
+        """``values`` (e.g. flags) as float64 values of the task's kind."""
+        return values.to(self.xp.float64) if is_tensor(values) else values.astype(np.float64)
+
+    def _copy(self, values):
+        return values.clone() if is_tensor(values) else values.copy()
 
     # ------------------------------------------------------------------------------------------ hooks
 
@@ -249,24 +316,27 @@ class Task(ABC):
 
     def _record_start(self) -> None:
         """Reset the plant and record its state and observation as every world's start."""
-        obs = np.array(self.plant.reset(), dtype=np.float64)
+        obs = self.asarray(self.plant.reset())
         self._start_obs = obs
-        self._start = {
-            name: np.array(arr.numpy(), copy=True) for name, arr in _state_arrays(self._plant_state()).items()
-        }
-        self.robot_obs = obs.copy()
+        if self.xp is np:
+            self._start = {
+                name: np.array(a.numpy(), copy=True) for name, a in _state_arrays(self._plant_state()).items()
+            }
+        else:
+            self._start = {name: view(a).clone() for name, a in _state_arrays(self._plant_state()).items()}
+        self.robot_obs = self._copy(obs)
         """The robot's latest observation of every world, shape (world_count, robot_spec.dim)."""
-        self.trail = [obs[0, :2].copy()]
+        self.trail = [host(obs[0, :2]).copy()]
 
     def start(self, worlds, rngs: Sequence[np.random.Generator], *, reseed: bool = False) -> None:
         """Start new episodes in ``worlds``: draw their variables from ``rngs`` and restore their start state.
 
         Args:
-            worlds: world indices.
+            worlds: world indices (host integers).
             rngs: one generator per entry of ``worlds``.
             reseed: also draw what a seed fixes beyond the episode (:meth:`_reseed`); only on seeded resets.
         """
-        worlds = np.asarray(worlds, dtype=np.int64)
+        worlds = self.index(worlds)
         if reseed:
             self._reseed(worlds, rngs)
         self._draw(worlds, rngs)
@@ -274,33 +344,37 @@ class Task(ABC):
 
     def rewind(self, worlds) -> None:
         """Put ``worlds`` back at the start of their current episode (same variables, start state)."""
-        worlds = np.asarray(worlds, dtype=np.int64)
+        worlds = self.index(worlds)
         for name, arr in _state_arrays(self._plant_state()).items():
             write_rows(arr, worlds, self._start[name][worlds])
         self._after_restore(worlds)
         self.robot_obs[worlds] = self._start_obs[worlds]
         self.elapsed[worlds] = 0
         self._begin(worlds)
-        if (worlds == 0).any():
-            self.trail = [self.robot_obs[0, :2].copy()]
+        if self.keep_trail and bool((worlds == 0).any()):
+            self.trail = [host(self.robot_obs[0, :2]).copy()]
 
-    def advance(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    def advance(self, actions):
         """Step every world with checked ``actions`` (world_count, act_dim) for one control period.
 
         Returns:
             (reward, terminated, truncated, info), each reward and flag of shape (world_count,); info maps
-            names to arrays of shape (world_count,).
+            names to arrays of shape (world_count,); all of the task's kind.
         """
-        self.robot_obs = np.array(self.plant.step(actions), dtype=np.float64)
+        if self.xp is np:
+            self.robot_obs = np.array(self.plant.step(actions), dtype=np.float64)
+        else:
+            self.robot_obs = self.plant.step_torch(actions)
         self.elapsed += 1
         reward, terminated, info = self._score(actions)
         truncated = self.elapsed >= self.step_limit
-        self.trail.append(self.robot_obs[0, :2].copy())
-        return np.asarray(reward, dtype=np.float64), np.asarray(terminated, dtype=np.bool_), truncated, info
+        if self.keep_trail:
+            self.trail.append(host(self.robot_obs[0, :2]).copy())
+        return reward, terminated, truncated, info
 
-    def observation(self) -> np.ndarray:
+    def observation(self):
         """The env's observation of every world, shape (world_count, obs_spec.dim), a new float64 array."""
-        return np.concatenate([self.robot_obs, self._task_obs()], axis=1)
+        return self.xp.concatenate([self.robot_obs, self._task_obs()], axis=1)
 
 
 class _Renderer:
@@ -349,27 +423,6 @@ class _Renderer:
         self._figure = None
 
 
-class _ArrayBackend:
-    """Converts the env's numpy outputs to the chosen array type (``numpy`` or ``torch``)."""
-
-    def __init__(self, name: str, device: str):
-        if name not in ARRAY_BACKENDS:
-            raise ValueError(f"array_backend = {name!r}; choose one of {ARRAY_BACKENDS}")
-        self.name = name
-        self.torch_device = None
-        if name == "torch":
-            import torch
-
-            self._torch = torch
-            self.torch_device = torch.device(device)
-
-    def __call__(self, values: np.ndarray):
-        if self.name == "numpy":
-            return values
-        # The plants observe into host numpy arrays, so on CUDA this is a host-to-device copy.
-        return self._torch.as_tensor(values, device=self.torch_device)
-
-
 def metadata(control_dt: float, *, vector: bool) -> dict[str, Any]:
     """Gymnasium metadata of an env stepping at ``control_dt`` [s]."""
     data: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 1.0 / control_dt}
@@ -406,10 +459,12 @@ class SoftsimVectorEnv(VectorEnv):
         render_mode: None, ``"rgb_array"`` (``render()`` returns a top view of world 0 as an (H, W, 3)
             uint8 array) or ``"rerun"`` (every reset and step logs world 0 to a rerun recording;
             ``render()`` returns None; needs ``softsim[viz]``).
-        array_backend: ``"numpy"`` (default) or ``"torch"``: observations, rewards and flags as torch
-            tensors on the plant's device (``cpu`` or ``cuda:N``). The plants observe into host numpy
-            arrays, so on CUDA each step copies them to the device. Actions may be numpy arrays or
-            tensors on any device. Infos stay numpy.
+        array_backend: ``"numpy"`` (default) or ``"torch"``: observations, rewards, flags and infos as
+            torch tensors on the plant's device (``cpu`` or ``cuda:N``), and actions taken as tensors there
+            (numpy actions are uploaded). The plant steps from and observes into its device arrays in
+            place (its ``step_torch``), so on CUDA no per-world data passes through the host in a step; the
+            host reads back the action check's verdict, whether any world ended, and then the indices of
+            the worlds that restart, whose episode draws it uploads. Rendering reads world 0.
         rerun_path: the recording's file (``"<task name>.rrd"`` in the working directory by default).
         **task_options: the task's keyword options (see the task class).
 
@@ -429,7 +484,8 @@ class SoftsimVectorEnv(VectorEnv):
         rerun_path: str | Path | None = None,
         **task_options,
     ):
-        self.task = self.task_class(num_envs, device=device, **task_options)
+        self.task = self.task_class(num_envs, device=device, array_backend=array_backend, **task_options)
+        self.task.keep_trail = render_mode is not None
         self.num_envs = self.task.world_count
         self.single_observation_space = box(self.task.obs_spec)
         self.single_action_space = box(self.task.act_spec)
@@ -437,9 +493,8 @@ class SoftsimVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.render_mode = render_mode
         self._renderer = _Renderer(self.task, render_mode, rerun_path)
-        self._backend = _ArrayBackend(array_backend, self.task.device)
         self._rngs: list[np.random.Generator] | None = None
-        self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
+        self._autoreset = self.task.zeros(self.num_envs, dtype="bool")
 
     @property
     def obs_spec(self) -> Spec:
@@ -475,7 +530,7 @@ class SoftsimVectorEnv(VectorEnv):
         self.task.start(np.arange(self.num_envs), self._rngs, reseed=reseed)
         self._autoreset[:] = False
         self._renderer.log()
-        return self._backend(self.task.observation()), {}
+        return self.task.observation(), {}
 
     def step(self, actions):
         """Step every world for one control period; restart the worlds that ended in the previous step.
@@ -493,30 +548,36 @@ class SoftsimVectorEnv(VectorEnv):
         """
         if self._rngs is None:
             raise RuntimeError("call reset() before step()")
-        acts = check_actions(self.task.act_spec, actions, self.num_envs)
-        restart = np.flatnonzero(self._autoreset)
+        task = self.task
+        torch_mode = task.xp is not np
+        if torch_mode and not is_tensor(actions):
+            actions = task.asarray(actions)
+        acts = check_actions(task.act_spec, actions, self.num_envs, keep_tensor=torch_mode)
+        ended = bool(self._autoreset.any())
+        restart = np.flatnonzero(host(self._autoreset)) if ended else np.zeros(0, dtype=np.int64)
         if restart.size:
             # NEXT_STEP: these worlds start their next episode in this step. The batch steps every world,
             # so they step from their start state with the rest action, and are then put back at the start.
-            self.task.start(restart, [self._rngs[i] for i in restart])
-            acts[restart] = self.task.rest_action
-        reward, terminated, truncated, info = self.task.advance(acts)
+            task.start(restart, [self._rngs[i] for i in restart])
+            acts[task.index(restart)] = task.rest_action
+        reward, terminated, truncated, info = task.advance(acts)
         infos: dict[str, Any] = {}
         if restart.size:
-            self.task.rewind(restart)
-            reward[restart] = 0.0
-            terminated[restart] = False
-            truncated[restart] = False
+            rows = task.index(restart)
+            task.rewind(rows)
+            reward[rows] = 0.0
+            terminated[rows] = False
+            truncated[rows] = False
         kept = ~self._autoreset
         for name, values in info.items():
-            values = np.array(values, copy=True)
-            values[restart] = 0  # the discarded step's values; masked out below
+            values = task._copy(values)
+            if restart.size:
+                values[rows] = 0  # the discarded step's values; masked out below
             infos[name] = values
-            infos[f"_{name}"] = kept.copy()
+            infos[f"_{name}"] = task._copy(kept)
         self._autoreset = terminated | truncated
         self._renderer.log()
-        out = self._backend
-        return out(self.task.observation()), out(reward), out(terminated), out(truncated), infos
+        return task.observation(), reward, terminated, truncated, infos
 
     def render(self) -> np.ndarray | None:
         """A top view of world 0, (H, W, 3) uint8, in ``rgb_array`` mode; None otherwise.

@@ -21,6 +21,7 @@ from softsim.fish.observe import body_kinematics
 from softsim.fish.plant import DEFAULT_CONTROL_DT, FishPlant
 from softsim.params import check_nonnegative, check_positive
 from softsim.spec import Spec
+from softsim.tensors import host
 
 
 class FishWaypoints(Task):
@@ -45,6 +46,7 @@ class FishWaypoints(Task):
         waypoint_bonus: reward for each waypoint reached [m of progress].
         config: the fish and its tank (``FishConfig()``, a 4 m x 2 m tank, by default); it needs tank walls
             and no IMU noise (the plant's noise streams would not follow the env's seeds).
+        array_backend: ``"numpy"`` or ``"torch"`` (see :class:`softsim.envs.core.Task`).
 
     Raises:
         ValueError: on a bad option, open water, IMU noise, or a margin that leaves no room.
@@ -63,6 +65,7 @@ class FishWaypoints(Task):
         wall_margin: float = 0.3,
         waypoint_bonus: float = 1.0,
         config: FishConfig | None = None,
+        array_backend: str = "numpy",
     ):
         self.config = config if config is not None else FishConfig()
         if self.config.tank_bounds is None:
@@ -86,12 +89,13 @@ class FishWaypoints(Task):
             low=(x0, y0, 0.0),
             high=(x1, y1, float(self.waypoint_count)),
         )
-        super().__init__(world_count, device=device, time_limit=time_limit)
-        self.waypoints = np.zeros((self.world_count, self.waypoint_count, 2))
+        super().__init__(world_count, device=device, time_limit=time_limit, array_backend=array_backend)
+        self.waypoints = self.zeros(self.world_count, self.waypoint_count, 2)
         """Waypoints of every world [m], shape (world_count, waypoint_count, 2)."""
-        self.reached = np.zeros(self.world_count, dtype=np.int64)
+        self.reached = self.zeros(self.world_count, dtype="int64")
         """Waypoints reached in the current episode."""
-        self._distance = np.zeros(self.world_count)
+        self._distance = self.zeros(self.world_count)
+        self._worlds = self.index(np.arange(self.world_count))
 
     def _build_plant(self) -> FishPlant:
         return FishPlant(self.config, world_count=self.world_count, device=self.device, control_dt=DEFAULT_CONTROL_DT)
@@ -99,31 +103,31 @@ class FishWaypoints(Task):
     def _plant_state(self):
         return self.plant.state
 
-    def _draw(self, worlds: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
-        for w, rng in zip(worlds, rngs, strict=True):
-            self.waypoints[w] = rng.uniform(self._draw_low, self._draw_high, size=(self.waypoint_count, 2))
+    def _draw(self, worlds, rngs: Sequence[np.random.Generator]) -> None:
+        draws = [rng.uniform(self._draw_low, self._draw_high, size=(self.waypoint_count, 2)) for rng in rngs]
+        self.waypoints[worlds] = self.asarray(np.reshape(draws, (len(worlds), self.waypoint_count, 2)))
 
-    def _current(self) -> np.ndarray:
+    def _current(self):
         """The current waypoint of every world (the last one once all are reached), shape (world_count, 2)."""
-        index = np.minimum(self.reached, self.waypoint_count - 1)
-        return self.waypoints[np.arange(self.world_count), index]
+        return self.waypoints[self._worlds, self.reached.clip(max=self.waypoint_count - 1)]
 
-    def _begin(self, worlds: np.ndarray) -> None:
+    def _begin(self, worlds) -> None:
         self.reached[worlds] = 0
-        self._distance[worlds] = np.linalg.norm(self.robot_obs[worlds, :2] - self.waypoints[worlds, 0], axis=1)
+        self._distance[worlds] = self.xp.linalg.norm(self.robot_obs[worlds, :2] - self.waypoints[worlds, 0], axis=1)
 
-    def _task_obs(self) -> np.ndarray:
-        left = (self.waypoint_count - self.reached).astype(np.float64)
-        return np.column_stack([self._current(), left])
+    def _task_obs(self):
+        left = self.waypoint_count - self.reached
+        return self.xp.column_stack([self._current(), left])  # promoted to float64
 
-    def _score(self, actions: np.ndarray):
+    def _score(self, actions):
+        xp = self.xp
         active = self.reached < self.waypoint_count
-        distance = np.linalg.norm(self.robot_obs[:, :2] - self._current(), axis=1)
+        distance = xp.linalg.norm(self.robot_obs[:, :2] - self._current(), axis=1)
         hit = active & (distance < self.waypoint_radius)
-        reward = np.where(active, self._distance - distance, 0.0) + self.waypoint_bonus * hit
+        reward = xp.where(active, self._distance - distance, 0.0) + self.waypoint_bonus * self.as_float(hit)
         self.reached += hit
-        self._distance = np.linalg.norm(self.robot_obs[:, :2] - self._current(), axis=1)
-        info = {"distance": distance, "waypoints_reached": self.reached.copy()}
+        self._distance = xp.linalg.norm(self.robot_obs[:, :2] - self._current(), axis=1)
+        info = {"distance": distance, "waypoints_reached": self._copy(self.reached)}
         return reward, self.reached >= self.waypoint_count, info
 
     def _body(self) -> np.ndarray:
@@ -133,12 +137,13 @@ class FishWaypoints(Task):
     def draw_top(self, ax) -> None:
         x0, x1, y0, y1 = self.config.tank_bounds
         ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="0.3", linewidth=1.0)
-        for k, point in enumerate(self.waypoints[0]):
-            color = "0.6" if k < self.reached[0] else ("tab:green" if k == self.reached[0] else "tab:blue")
+        reached = int(self.reached[0])
+        for k, point in enumerate(host(self.waypoints[0])):
+            color = "0.6" if k < reached else ("tab:green" if k == reached else "tab:blue")
             ax.plot(*point, marker="x", color=color)
             ax.annotate(str(k + 1), point, textcoords="offset points", xytext=(4, 4), fontsize=7, color=color)
-        if self.reached[0] < self.waypoint_count:
-            circle(ax, self._current()[0], self.waypoint_radius, color="tab:green", linewidth=0.8)
+        if reached < self.waypoint_count:
+            circle(ax, host(self._current()[0]), self.waypoint_radius, color="tab:green", linewidth=0.8)
         trail = np.array(self.trail)
         ax.plot(trail[:, 0], trail[:, 1], color="tab:orange", linewidth=0.8)
         body = self._body()
@@ -146,8 +151,8 @@ class FishWaypoints(Task):
         pad = 0.1
         ax.set_xlim(x0 - pad, x1 + pad)
         ax.set_ylim(y0 - pad, y1 + pad)
-        t = self.elapsed[0] * self.control_dt
-        finish_axes(ax, f"fish-waypoints, world 0\nt = {t:.1f} s, {self.reached[0]}/{self.waypoint_count} reached")
+        t = int(self.elapsed[0]) * self.control_dt
+        finish_axes(ax, f"fish-waypoints, world 0\nt = {t:.1f} s, {reached}/{self.waypoint_count} reached")
 
     def make_recorder(self, path: Path) -> PlanarRecorder:
         recorder = PlanarRecorder(path, app_id="softsim_fish_waypoints")
@@ -160,9 +165,10 @@ class FishWaypoints(Task):
         recorder.set_time(frame, time)
         recorder.lines("fish/body", [self._body()], color=[31, 119, 180], radius=0.012)
         recorder.lines("fish/trail", [np.array(self.trail)], color=[255, 127, 14], radius=0.004)
-        recorder.points("waypoints", self.waypoints[0], color=[31, 119, 180], radius=0.03)
-        recorder.points("waypoint", self._current()[0], color=[60, 180, 75], radius=self.waypoint_radius)
-        distance = float(np.linalg.norm(self.robot_obs[0, :2] - self._current()[0]))
+        current, fish = host(self._current()[0]), host(self.robot_obs[0, :2])
+        recorder.points("waypoints", host(self.waypoints[0]), color=[31, 119, 180], radius=0.03)
+        recorder.points("waypoint", current, color=[60, 180, 75], radius=self.waypoint_radius)
+        distance = float(np.linalg.norm(fish - current))
         recorder.scalars("distance", distance)
 
 

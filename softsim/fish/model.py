@@ -15,6 +15,7 @@ from softsim.fish.config import (
     FishConfig,
 )
 from softsim.params import per_world
+from softsim.tensors import is_tensor, write
 
 LINK_COUNT = 4
 """Head, servo link, link 2, caudal fin."""
@@ -76,10 +77,18 @@ class Control:
         """Servo bias b [rad], shape (world_count,)."""
 
     def set(self, amplitude, frequency, bias) -> None:
-        """Write the inputs from host arrays of shape (world_count,) (or scalars)."""
+        """Write the inputs from host arrays of shape (world_count,) (or scalars), or from torch tensors of
+        shape (world_count,) on the device (copied there)."""
         n = self.amplitude.shape[0]
-        for arr, value in ((self.amplitude, amplitude), (self.frequency, frequency), (self.bias, bias)):
-            arr.assign(np.broadcast_to(np.asarray(value, dtype=np.float32), (n,)).copy())
+        for name, arr, value in (
+            ("amplitude", self.amplitude, amplitude),
+            ("frequency", self.frequency, frequency),
+            ("bias", self.bias, bias),
+        ):
+            if is_tensor(value):
+                write(arr, value, name)
+            else:
+                arr.assign(np.broadcast_to(np.asarray(value, dtype=np.float32), (n,)).copy())
 
 
 class Model:

@@ -14,6 +14,7 @@ import numpy as np
 from softsim.device import warp
 from softsim.fish.model import BODY_POINT_COUNT, LINK_COUNT, Model, State
 from softsim.spec import Spec
+from softsim.tensors import is_tensor, view
 
 GYRO_RANGE = math.radians(2000.0)
 """JY901B gyro full scale [rad/s] (bridges.md section 1: 0x52 packet, x 2000 deg/s)."""
@@ -61,28 +62,31 @@ def body_kinematics(model: Model, state: State) -> dict[str, np.ndarray]:
         (world_count, 4, 2) [m/s]; ``link_angles`` (world_count, 4) [rad]; ``link_rates`` (world_count, 4)
         [rad/s].
     """
+    return {name: arr.numpy().astype(np.float64) for name, arr in _body_arrays(model, state).items()}
+
+
+def _body_arrays(model: Model, state: State) -> dict:
+    """:func:`body_kinematics`'s quantities as Warp arrays on the model's device (float32)."""
     wp = warp()
     from softsim.fish.solver import evaluate_body
 
     n, dev = model.world_count, model.device
-    points = wp.zeros((n, BODY_POINT_COUNT), dtype=wp.vec2, device=dev)
-    centroids = wp.zeros((n, LINK_COUNT), dtype=wp.vec2, device=dev)
-    velocities = wp.zeros((n, LINK_COUNT), dtype=wp.vec2, device=dev)
-    angles = wp.zeros((n, LINK_COUNT), dtype=float, device=dev)
-    rates = wp.zeros((n, LINK_COUNT), dtype=float, device=dev)
-    evaluate_body(model, state, points, centroids, velocities, angles, rates)
-    return {
-        "body_points": points.numpy().astype(np.float64),
-        "link_centroids": centroids.numpy().astype(np.float64),
-        "link_velocities": velocities.numpy().astype(np.float64),
-        "link_angles": angles.numpy().astype(np.float64),
-        "link_rates": rates.numpy().astype(np.float64),
+    arrays = {
+        "body_points": wp.zeros((n, BODY_POINT_COUNT), dtype=wp.vec2, device=dev),
+        "link_centroids": wp.zeros((n, LINK_COUNT), dtype=wp.vec2, device=dev),
+        "link_velocities": wp.zeros((n, LINK_COUNT), dtype=wp.vec2, device=dev),
+        "link_angles": wp.zeros((n, LINK_COUNT), dtype=float, device=dev),
+        "link_rates": wp.zeros((n, LINK_COUNT), dtype=float, device=dev),
     }
+    evaluate_body(model, state, *arrays.values())
+    return arrays
 
 
 def wrap_angle(angle):
-    """Wrap angles to [-pi, pi) [rad]."""
-    return (np.asarray(angle, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+    """Wrap angles to [-pi, pi) [rad] (a torch tensor is wrapped where it lives)."""
+    if not is_tensor(angle):
+        angle = np.asarray(angle, dtype=np.float64)
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def observe(model: Model, state: State, *, imu_noise: np.ndarray | None = None) -> np.ndarray:
@@ -96,28 +100,44 @@ def observe(model: Model, state: State, *, imu_noise: np.ndarray | None = None) 
             :func:`sample_imu_noise`.
     """
     body = body_kinematics(model, state)
-    qd = state.joint_qd.numpy().astype(np.float64)
-    q = state.joint_q.numpy().astype(np.float64)
-    head_acc = state.head_acceleration.numpy().astype(np.float64)
+    q, qd, head_acc = (a.numpy().astype(np.float64) for a in (state.joint_q, state.joint_qd, state.head_acceleration))
+    if imu_noise is not None:
+        imu_noise = np.asarray(imu_noise, dtype=np.float64)
+    return _assemble(np, q, qd, head_acc, body["link_centroids"][:, 0], body["link_velocities"][:, 0], imu_noise)
+
+
+def observe_torch(model: Model, state: State):
+    """:func:`observe` without IMU noise, as a float64 torch tensor on the state's device.
+
+    The state and the body kinematics are read from Warp arrays on the device in place (``wp.to_torch``):
+    on CUDA no per-world data passes through the host.
+    """
+    import torch
+
+    body = {name: view(arr).to(torch.float64) for name, arr in _body_arrays(model, state).items()}
+    q, qd, head_acc = (view(a).to(torch.float64) for a in (state.joint_q, state.joint_qd, state.head_acceleration))
+    return _assemble(torch, q, qd, head_acc, body["link_centroids"][:, 0], body["link_velocities"][:, 0], None)
+
+
+def _assemble(xp, q, qd, head_acc, head_pos, head_vel, imu_noise):
+    """The observation from the state's joints, the head's acceleration, position and velocity (float64
+    arrays of namespace ``xp``, numpy or torch)."""
     heading = q[:, 2]
-    head_pos = body["link_centroids"][:, 0]
-    head_vel = body["link_velocities"][:, 0]
-    cos_h, sin_h = np.cos(heading), np.sin(heading)
+    cos_h, sin_h = xp.cos(heading), xp.sin(heading)
     forward_speed = head_vel[:, 0] * cos_h + head_vel[:, 1] * sin_h
     yaw_rate = qd[:, 2]
     # Body-frame (head) acceleration: R(-heading) a. In the swim plane gravity is normal to both axes.
     acc_x = head_acc[:, 0] * cos_h + head_acc[:, 1] * sin_h
     acc_y = -head_acc[:, 0] * sin_h + head_acc[:, 1] * cos_h
-    imu = np.stack([heading, yaw_rate, acc_x, acc_y], axis=1)
+    imu = xp.stack([heading, yaw_rate, acc_x, acc_y], axis=1)
     if imu_noise is not None:
-        noise = np.asarray(imu_noise, dtype=np.float64)
-        if noise.shape != imu.shape:
-            raise ValueError(f"imu_noise must have shape {imu.shape}, got {noise.shape}")
-        imu = imu + noise
+        if imu_noise.shape != imu.shape:
+            raise ValueError(f"imu_noise must have shape {imu.shape}, got {imu_noise.shape}")
+        imu = imu + imu_noise
     imu[:, 0] = wrap_angle(imu[:, 0])
-    imu[:, 1] = np.clip(imu[:, 1], -GYRO_RANGE, GYRO_RANGE)  # sensor saturation, not input clamping
-    imu[:, 2:] = np.clip(imu[:, 2:], -ACCEL_RANGE, ACCEL_RANGE)
-    return np.column_stack([head_pos, heading, forward_speed, yaw_rate, imu])
+    imu[:, 1] = xp.clip(imu[:, 1], -GYRO_RANGE, GYRO_RANGE)  # sensor saturation, not input clamping
+    imu[:, 2:] = xp.clip(imu[:, 2:], -ACCEL_RANGE, ACCEL_RANGE)
+    return xp.column_stack([head_pos, heading, forward_speed, yaw_rate, imu])
 
 
 def sample_imu_noise(config, rngs) -> np.ndarray:

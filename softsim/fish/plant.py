@@ -9,7 +9,7 @@ import numpy as np
 
 from softsim.fish.config import FishConfig
 from softsim.fish.model import Model
-from softsim.fish.observe import ACT_SPEC, OBS_SPEC, observe, sample_imu_noise
+from softsim.fish.observe import ACT_SPEC, OBS_SPEC, observe, observe_torch, sample_imu_noise
 from softsim.fish.solver import DEFAULT_DT, Solver
 from softsim.params import check_positive
 
@@ -172,10 +172,38 @@ class FishPlant:
             )
         a = ACT_SPEC.check(a, "action")
         self._control.set(a[:, 0], a[:, 1], a[:, 2])
+        self._advance()
+        return self._observe()
+
+    def step_torch(self, u):
+        """:meth:`step` with torch tensors: ``u`` a tensor (world_count, 3) on the plant's device, the
+        observation a float64 tensor (world_count, OBS_SPEC.dim) there.
+
+        Actions and observations stay on the device: on CUDA no per-world data passes through the host (the
+        action check reads back one flag). Needs ``config.imu_noise`` off (the noise streams are the
+        host's).
+
+        Raises:
+            ValueError: as :meth:`step`, or the plant's IMU is noisy.
+        """
+        if self.config.imu_noise:
+            raise ValueError(
+                "step_torch needs FishConfig.imu_noise = False (the IMU noise is drawn on the host); use step"
+            )
+        if tuple(u.shape) != (self.world_count, ACT_SPEC.dim):
+            raise ValueError(
+                f"action must have shape ({self.world_count}, {ACT_SPEC.dim}) ({', '.join(ACT_SPEC.names)}), "
+                f"got {tuple(u.shape)}"
+            )
+        a = ACT_SPEC.check(u, "action")
+        self._control.set(a[:, 0], a[:, 1], a[:, 2])
+        self._advance()
+        return observe_torch(self.model, self._state)
+
+    def _advance(self) -> None:
         self.solver.step(self.model, self._state, self._next, self._control, self.solver_dt, self.substeps)
         self._state, self._next = self._next, self._state
         self.time += self.control_dt
-        return self._observe()
 
     def _observe(self) -> np.ndarray:
         noise = sample_imu_noise(self.config, self._rngs) if self.config.imu_noise else None
