@@ -119,7 +119,7 @@ class CockroachCorridor(Task):
     def _after_restore(self, worlds) -> None:
         # The restored state carries the animal's start stream; each episode gets its own (a Warp random
         # state is any uint32).
-        write_rows(self.plant.state_0.rng, worlds, self._stream[worlds])
+        write_rows(self.plant.state_0.rng, worlds, self._stream[host(worlds)])
 
     def _frame(self):
         """(progress, lateral offset) [m] of every world in its corridor's frame."""

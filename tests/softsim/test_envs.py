@@ -446,47 +446,57 @@ def test_torch_backend_returns_tensors_with_the_numpy_values():
     assert y[2].dtype == torch.bool
 
 
+LANE_DEVICES = [DEVICE, pytest.param("cuda:0", marks=pytest.mark.gpu)]
+"""Devices of the torch-lane tests: Warp's CPU here, CUDA on the GPU machine (``pytest -m gpu``)."""
+
+
+@pytest.mark.parametrize("device", LANE_DEVICES)
 @pytest.mark.parametrize("env_id", IDS)
-def test_torch_backend_runs_the_numpy_episodes_autoresets_included(env_id):
+def test_torch_backend_runs_the_numpy_episodes_autoresets_included(env_id, device):
     """The torch lane (the plants' step_torch, the tasks on tensors) gives the numpy lane's values, over
-    episodes short enough that every world restarts several times: the flags and the observations exactly,
-    rewards and infos to rounding (numpy's and torch's norms sum in their own order)."""
+    episodes short enough that every world restarts several times: the flags and the robot's observation
+    exactly, the task's components, rewards and infos to rounding (numpy's and torch's norms and
+    trigonometry round in their own ways)."""
     torch = pytest.importorskip("torch")
     vector_class, _, _, _, _, time_limit = ROBOTS[env_id]
-    plain = vector_class(4, device=DEVICE, time_limit=time_limit)
-    tensors = vector_class(4, device=DEVICE, time_limit=time_limit, array_backend="torch")
+    plain = vector_class(4, device=device, time_limit=time_limit)
+    tensors = vector_class(4, device=device, time_limit=time_limit, array_backend="torch")
     a, _ = plain.reset(seed=11)
     b, _ = tensors.reset(seed=11)
-    np.testing.assert_array_equal(b.numpy(), a)
+    assert b.device == torch.device(device)
+    np.testing.assert_array_equal(b.cpu().numpy(), a)
     restarts = 0
     steps = 2 * round(time_limit / plain.task.control_dt) + 3
     for k in range(steps):
         actions = _actions(plain.single_action_space, 4, seed=100 + k)
         x = plain.step(actions)
-        y = tensors.step(torch.as_tensor(actions))
-        assert all(isinstance(value, torch.Tensor) for value in y[:4])
-        np.testing.assert_array_equal(y[0].numpy(), x[0])
-        np.testing.assert_allclose(y[1].numpy(), x[1], rtol=1e-12, atol=1e-12)
-        np.testing.assert_array_equal(y[2].numpy(), x[2])
-        np.testing.assert_array_equal(y[3].numpy(), x[3])
+        y = tensors.step(torch.as_tensor(actions, device=device))
+        assert all(isinstance(value, torch.Tensor) and value.device == b.device for value in y[:4])
+        robot = plain.task.robot_spec.dim
+        np.testing.assert_array_equal(y[0].cpu().numpy()[:, :robot], x[0][:, :robot])
+        np.testing.assert_allclose(y[0].cpu().numpy()[:, robot:], x[0][:, robot:], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(y[1].cpu().numpy(), x[1], rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(y[2].cpu().numpy(), x[2])
+        np.testing.assert_array_equal(y[3].cpu().numpy(), x[3])
         assert sorted(x[4]) == sorted(y[4])
         for name, values in x[4].items():
-            np.testing.assert_allclose(y[4][name].numpy(), values, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(y[4][name].cpu().numpy(), values, rtol=1e-12, atol=1e-12)
         restarts += int(np.sum(x[2] | x[3]))
     assert restarts >= 4
 
 
+@pytest.mark.parametrize("device", LANE_DEVICES)
 @pytest.mark.parametrize("env_id", IDS)
-def test_torch_backend_steps_without_host_reads_of_the_simulation(env_id, monkeypatch):
+def test_torch_backend_steps_without_host_reads_of_the_simulation(env_id, device, monkeypatch):
     """In a step of the torch lane no Warp array is read to or written from the host (``numpy``, ``assign``)
     and no tensor is copied to the host, unless a world restarts (its index is read back then)."""
     torch = pytest.importorskip("torch")
     import warp as wp
 
     vector_class = ROBOTS[env_id][0]
-    env = vector_class(3, device=DEVICE, array_backend="torch", time_limit=100.0)
+    env = vector_class(3, device=device, array_backend="torch", time_limit=100.0)
     env.reset(seed=3)
-    actions = torch.as_tensor(_actions(env.single_action_space, 3, seed=4))
+    actions = torch.as_tensor(_actions(env.single_action_space, 3, seed=4), device=device)
     env.step(actions)  # the first step after a reset uploads the arm's rest tips
     calls = []
 
