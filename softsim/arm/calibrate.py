@@ -125,9 +125,9 @@ def _values(x: np.ndarray) -> dict:
 
 
 def _arm(config: RodArmConfig, youngs_modulus: float) -> RodArmConfig:
-    """``config`` with Young's modulus ``youngs_modulus``: its rest shape and tendon path follow from E (the
-    rod compressed by 4 T_pre / EA, :meth:`softsim.arm.model.Model.straight_configuration`), which a per-world
-    override of E alone leaves at the config's (docs/sim-to-real.md, "The arm's calibration")."""
+    """``config`` with Young's modulus ``youngs_modulus`` (its rest shape and tendon path follow from E: the
+    rod compressed by 4 T_pre / EA, :meth:`softsim.arm.model.Model.straight_configuration`; a per-world
+    override of E gives the same arm, the config keeps one model per candidate)."""
     return dataclasses.replace(config, youngs_modulus=float(youngs_modulus))
 
 
@@ -193,9 +193,10 @@ def window_loss(x, windows: Windows, *, config: RodArmConfig | None = None, grad
     with respect to :data:`PARAMETERS` (None when ``gradient`` is False).
 
     The gradient comes from ``wp.Tape`` through the rod's stiffness, damping and slack arrays; E also sets
-    the rest shape and the tendons' rest path on the host (:func:`_arm`), which the tape does not see: that
-    term is added by a central difference of two forward runs in which only it moves (``rest_youngs``: the
-    E those two take, the stiffness staying at ``x``'s).
+    the rest shape and the tendons' rest path on the host (:meth:`softsim.arm.model.Model.from_config`),
+    which the tape does not see: that term is added by a central difference of two forward runs in which
+    only it moves (``rest_youngs``: the E whose rest shape and path those two take, the stiffness staying at
+    ``x``'s).
     """
     global _TIP_ERROR
     from softsim.arm.model import Model
@@ -208,8 +209,12 @@ def window_loss(x, windows: Windows, *, config: RodArmConfig | None = None, grad
     x = np.asarray(x, dtype=np.float64)
     w, periods = windows.act.shape[:2]
     substeps, dt = _solver_dt(config, windows.dt)
-    arm = _arm(config, x[0] if rest_youngs is None else rest_youngs)
+    arm = _arm(config, x[0])
     model = Model.from_config(arm, world_count=w, device="cpu", **_values(x))
+    if rest_youngs is not None:  # the rest shape and path of another E, the rest of the arm at x's
+        rest = Model.from_config(_arm(config, rest_youngs), device="cpu")
+        model.params.rest_path_offset = rest.params.rest_path_offset
+        model.rest_path_length = rest.rest_path_length
     tracked = ("shear_matrix", "bend_matrix", "translational_damping", "rotational_damping", "tendon_slack")
     if gradient:
         for name in tracked:  # a struct holds its arrays' gradient pointers as they were when assigned

@@ -77,7 +77,7 @@ def energy(model: Model, state: State) -> dict[str, np.ndarray]:
     )
     k_t = pw("tendon_stiffness")
     free = (
-        model.params.rest_path_length
+        model.rest_path_length[idx % model.rest_path_length.shape[0], None]
         - pw("tendon_pretension")[:, None] / k_t[:, None]
         - cfg.capstan_radius * theta
         + pw("tendon_slack")

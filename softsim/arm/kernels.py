@@ -83,8 +83,7 @@ class RodParams:
     tendon_stiffness: wp.array(dtype=float)
     tendon_pretension: wp.array(dtype=float)
     tendon_slack: wp.array2d(dtype=float)
-    rest_path_length: float
-    rest_path_offset: float
+    rest_path_offset: wp.array(dtype=float)
     capstan_radius: float
     capstan_rate_limit: float
     capstan_accel_limit: float
@@ -335,9 +334,9 @@ def tendons_at(
         path = stretch - wp.dot(bend, wp.cross(wp.vec3(0.0, 0.0, 1.0), p.tendon_offset[k]))
         # Free length l0 - r_c theta + slack, with l0 set so that the straight rod at theta = 0, compressed
         # by the tendons, carries the pretension; T = max(0, k_t (l - l_free)) (models.md 1.3). Both less
-        # L: rest_path_offset = rest_path_length - L, formed in float64 on the host.
+        # L: rest_path_offset = rest_path_length - L, formed per world in float64 on the host.
         free = (
-            p.rest_path_offset
+            p.rest_path_offset[w % p.rest_path_offset.shape[0]]
             - pretension / k_t
             - p.capstan_radius * theta
             + p.tendon_slack[w % p.tendon_slack.shape[0], k]

@@ -173,13 +173,14 @@ class Model:
         p.tendon_pretension = arr(pretension, float)
         p.tendon_slack = wp.array(slack.astype(np.float32), dtype=float, device=device)
         # Path length of each tendon on the straight rod at equilibrium under its own pretension: the four
-        # tendons compress the rod by sum T_pre / EA (shared geometry, so the shared config values set it).
-        rest_path = float(rest_length.sum()) * (1.0 - TENDON_COUNT * config.tendon_pretension / config.shear_matrix[2])
-        p.rest_path_length = rest_path
+        # tendons compress the rod by sum T_pre / EA, per world (each world's E and pretension; one value
+        # when both are shared). EA = S_3 E / E_config, which is S_3 itself at the config's E.
+        axial = config.shear_matrix[2] * (youngs / config.youngs_modulus)
+        rest_path = float(rest_length.sum()) * (1.0 - TENDON_COUNT * pretension / axial)
         # The same less the rod's rest length as the kernels add it up (their float32 l0_j, here in
         # float64): the kernels sum the path's deviation from that length, whose float32 quantum is ~1e-10 m
         # where the whole 0.3 m path's is 3e-8 m.
-        p.rest_path_offset = rest_path - float(rest_length.astype(np.float32).astype(np.float64).sum())
+        p.rest_path_offset = arr(rest_path - float(rest_length.astype(np.float32).astype(np.float64).sum()), float)
         p.capstan_radius = config.capstan_radius
         p.capstan_rate_limit = config.capstan_rate_limit
         p.capstan_accel_limit = config.capstan_accel_limit
@@ -193,17 +194,23 @@ class Model:
             "tendon_pretension": pretension,
             "tendon_slack": slack,
         }
-        return cls(config, world_count, device, p, values)
+        model = cls(config, world_count, device, p, values)
+        model.rest_path_length = rest_path
+        """Tendon path length [m] of the straight rod at equilibrium, shape (1,) or (world_count,): one per
+        world whose E or pretension is its own."""
+        return model
 
     # ---- allocation -------------------------------------------------------------------------------
     def straight_configuration(self) -> tuple[np.ndarray, np.ndarray]:
-        """Node positions (node_count, 3) and element quaternions (element_count, 4) of the rest shape: the
-        straight rod compressed by the tendons' pretension (4 T_pre / EA), so that it is an equilibrium."""
+        """Node positions (P, node_count, 3) and element quaternions (element_count, 4) of the rest shape: the
+        straight rod compressed by the tendons' pretension (4 T_pre / EA), so that it is an equilibrium. One
+        shape per entry of :attr:`rest_path_length` (P = 1 or world_count): each world's own E and
+        pretension set its compression."""
         c = self.config
         q = np.asarray(c.base_quaternion, dtype=np.float64)
         d3 = _rotate(q, np.array([0.0, 0.0, 1.0]))
-        s = np.linspace(0.0, self.params.rest_path_length, self.node_count)
-        x = np.asarray(c.base_position)[None] + s[:, None] * d3[None]
+        s = np.stack([np.linspace(0.0, length, self.node_count) for length in self.rest_path_length])
+        x = np.asarray(c.base_position)[None, None] + s[..., None] * d3[None, None]
         return x, np.tile(q, (self.element_count, 1))
 
     def state(self, requires_grad: bool = False) -> State:
@@ -211,9 +218,12 @@ class Model:
         wp = warp()
         x, q = self.straight_configuration()
         w, n = self.world_count, self.element_count
+        x = x[np.arange(w) % x.shape[0]]
 
         def full(a, dtype):
-            data = np.broadcast_to(a, (w, *a.shape)).astype(np.float64 if dtype in (wp.vec3d, wp.quatd) else np.float32)
+            data = np.broadcast_to(a, (w, *a.shape[-2:])).astype(
+                np.float64 if dtype in (wp.vec3d, wp.quatd) else np.float32
+            )
             return wp.array(data, dtype=dtype, device=self.device, requires_grad=requires_grad)
 
         def zeros(shape, dtype):

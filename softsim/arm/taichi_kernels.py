@@ -146,7 +146,7 @@ def fused_steps(
     tendon_stiffness: A1,
     tendon_pretension: A1,
     tendon_slack: A2,
-    rest_path_offset: f32,
+    rest_path_offset: A1,
     capstan_radius: f32,
     capstan_rate_limit: f32,
     capstan_accel_limit: f32,
@@ -200,6 +200,7 @@ def fused_steps(
             base_q = per_world(base_orientation, w)
             k_t = per_world(tendon_stiffness, w)
             pretension = per_world(tendon_pretension, w)
+            path_offset = per_world(rest_path_offset, w)
             slack_row = w % tendon_slack.shape[0]
             for _step in range(substeps):
                 # 1. opening half drift
@@ -241,7 +242,7 @@ def fused_steps(
                     theta[w, k] = angle
                     rate[w, k] = new_rate
                     path = path_stretch - path_bend.dot(e3.cross(tendon_offset[k]))
-                    free = rest_path_offset - pretension / k_t - capstan_radius * angle + tendon_slack[slack_row, k]
+                    free = path_offset - pretension / k_t - capstan_radius * angle + tendon_slack[slack_row, k]
                     tension[w, k] = ti.max(0.0, k_t * (path - free))
                 # 4. internal force and couple (opposite tendons summed pairwise, as kernels.internal_at)
                 t0, t1, t2, t3 = tension[w, 0], tension[w, 1], tension[w, 2], tension[w, 3]
@@ -336,10 +337,10 @@ class FusedStepper:
                 p.tendon_stiffness,
                 p.tendon_pretension,
                 p.tendon_slack,
+                p.rest_path_offset,
             )
         ]
         self._scalars = [
-            float(p.rest_path_offset),
             float(p.capstan_radius),
             float(p.capstan_rate_limit),
             float(p.capstan_accel_limit),

@@ -15,11 +15,11 @@ CONFIG = RodArmConfig()
 DT = CONFIG.default_dt
 
 
-def run(model, commands, seconds=0.05, mode=None):
+def run(model, commands, seconds=0.05, mode=None, dt=None):
     control = model.control()
     model.set_commands(control, commands)
     solver = Solver(model, mode=mode)
-    return relax(model, solver, model.state(), control, DT, seconds=seconds)
+    return relax(model, solver, model.state(), control, DT if dt is None else dt, seconds=seconds)
 
 
 # ---- bad input ------------------------------------------------------------------------------------
@@ -161,6 +161,31 @@ def test_world_i_of_a_batch_equals_a_single_world_run_bit_for_bit(mode):
         )
         for name, value in single.numpy().items():
             np.testing.assert_array_equal(batch.numpy()[name][i], value[0], err_msg=name)
+
+
+@pytest.mark.parametrize("mode", ["fused", "staged"])
+def test_a_per_world_modulus_and_pretension_give_the_arm_of_a_config_with_them(mode):
+    """Each world's rest shape (the straight rod compressed by 4 T_pre / EA) and tendon rest path follow its
+    own E and pretension: world 0 of a batch with overrides runs bit for bit as an arm whose config has
+    those values (before, both came from the config: at 1.3 E0 the per-world arm's tip was 0.38 mm off and
+    it held 2.03 N per tendon at rest instead of 1.61)."""
+    import dataclasses
+
+    own = dataclasses.replace(CONFIG, youngs_modulus=1.3 * CONFIG.youngs_modulus, tendon_pretension=2.0)
+    overrides = {
+        "youngs_modulus": np.array([own.youngs_modulus, CONFIG.youngs_modulus]),
+        "tendon_pretension": np.array([own.tendon_pretension, CONFIG.tendon_pretension]),
+        "damping_constant": np.array([own.damping_constant, CONFIG.damping_constant]),  # its default follows E
+    }
+    commands = np.array([[0.5, 0.0, -0.5, 0.0], [0.5, 0.0, -0.5, 0.0]])
+    dt = own.default_dt
+    batch = run(Model.from_config(CONFIG, world_count=2, **overrides), commands, mode=mode, dt=dt)
+    single = run(Model.from_config(own), commands[:1], mode=mode, dt=dt)
+    for name, value in single.numpy().items():
+        np.testing.assert_array_equal(batch.numpy()[name][0], value[0], err_msg=name)
+    shared = Model.from_config(CONFIG, world_count=2)
+    assert Model.from_config(CONFIG, world_count=2, **overrides).rest_path_length.shape == (2,)
+    assert shared.rest_path_length.shape == (1,)
 
 
 def test_fused_and_staged_kernels_agree_bit_for_bit_on_cpu():
