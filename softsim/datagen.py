@@ -605,7 +605,7 @@ def add_cli(sub) -> None:
     p.add_argument(
         "--params",
         default=None,
-        help="simulate around parameters fitted to recorded data (the JSON of softsim calibrate; arm, fish)",
+        help="simulate around parameters fitted to recorded data (the JSON of softsim calibrate; arm, fish, cockroach)",
     )
     add_ray_option(p, "simulate the batches")
     p.add_argument("--task-cpus", type=float, default=1.0, help="CPUs per Ray task (default 1)")

@@ -22,6 +22,8 @@ the stimulation history as its inputs.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -52,11 +54,14 @@ PARAMETER_RANGES = {
 :data:`~softsim.cockroach.config.PER_WORLD_PARAMETERS`."""
 
 
-def make_plant(world_count: int, parameters: dict, seed: int, device: str | None) -> CockroachPlant:
-    """A legged plant of ``world_count`` responders with the drawn per-world ``parameters``."""
+def make_plant(
+    world_count: int, parameters: dict, seed: int, device: str | None, *, config: CockroachConfig = _CONFIG
+) -> CockroachPlant:
+    """A legged plant of ``world_count`` responders with the drawn per-world ``parameters`` (of ``config``, the
+    default animal's unless calibrated)."""
     overrides = {name: np.asarray(value, dtype=np.float64) for name, value in parameters.items()}
     return CockroachPlant(
-        _CONFIG,
+        config,
         world_count=world_count,
         device=device,
         seed=int(seed),
@@ -87,6 +92,41 @@ def stimulus_protocol(rng: np.random.Generator, step_count: int) -> np.ndarray:
     return np.stack([codes.astype(np.float64), amplitude], axis=1)
 
 
+CALIBRATED_SPREAD = 0.1
+"""Domain randomisation around calibrated parameters (:func:`calibrated_entry`): relative half-width of the
+uniform range of each fitted per-animal parameter [choice: as the fish's]."""
+
+
+def calibrated_entry(parameters: dict) -> RobotEntry:
+    """The cockroach's entry around parameters fitted by ``softsim calibrate cockroach`` (every name of
+    ``softsim.cockroach.calibrate.SEARCHED``): each per-animal one drawn within :data:`CALIBRATED_SPREAD` of its
+    fitted value (the response probability's range ends at 1, a probability's end), the config's (stop bout,
+    heading noise) as fitted; the recovery time keeps :data:`PARAMETER_RANGES`.
+
+    Raises:
+        ValueError: a parameter is missing or not a finite number > 0, a probability above 1, or the config
+            refuses a value (named).
+    """
+    from softsim.cockroach.calibrate import CONFIG_PARAMETERS, PARAMETERS
+
+    values = {}
+    for name in (*PARAMETERS, *CONFIG_PARAMETERS):
+        v = parameters.get(name)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+            raise ValueError(f"calibrated parameter {name} = {v!r} must be a finite number > 0")
+        values[name] = float(v)
+    if values["response_probability"] > 1.0:
+        raise ValueError(f"calibrated parameter response_probability = {values['response_probability']!r} must be <= 1")
+    ranges = dict(PARAMETER_RANGES)
+    for name in PARAMETERS:
+        v = values[name]
+        ranges[name] = ((1 - CALIBRATED_SPREAD) * v, (1 + CALIBRATED_SPREAD) * v)
+    low, high = ranges["response_probability"]
+    ranges["response_probability"] = (low, min(high, 1.0))
+    config = dataclasses.replace(_CONFIG, **{n: values[n] for n in CONFIG_PARAMETERS})
+    return dataclasses.replace(ENTRY, parameter_ranges=ranges, make_plant=functools.partial(make_plant, config=config))
+
+
 ENTRY = RobotEntry(
     name="cockroach",
     obs_spec=OBS_SPEC,
@@ -96,6 +136,7 @@ ENTRY = RobotEntry(
     make_plant=make_plant,
     make_excitation=stimulus_protocol,
     state_map=STATE_MAP,
+    calibrated=calibrated_entry,
 )
 """The registry entry of the cockroach."""
 

@@ -52,7 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from softsim.calibrate import Calibration, starts_at_rest
+from softsim.calibrate import AngleBox, Calibration, episodes_clear_of_walls
 from softsim.fish.config import FishConfig
 from softsim.fish.datagen import DATAGEN_CONFIG
 from softsim.fish.observe import ACT_SPEC
@@ -139,25 +139,10 @@ def _start_values() -> dict:
     return {**{n: float(getattr(DATAGEN_CONFIG, n)) for n in PARAMETERS}, COMMAND_DELAY: 0.0}
 
 
-def _clear(xy: np.ndarray, tank_bounds) -> bool:
-    if tank_bounds is None:
-        return True
-    x0, x1, y0, y1 = tank_bounds
-    x, y = xy[:, 0], xy[:, 1]
-    m = WALL_MARGIN
-    return bool(((x > x0 + m) & (x < x1 - m) & (y > y0 + m) & (y < y1 - m)).all())
-
-
 def episodes_from_rest(store, seconds: float, *, episodes=None, tank_bounds=LAB_TANK) -> list[int]:
     """Indices of the episodes of ``store`` (or of those in ``episodes``) that start at rest, last ``seconds``
     and keep the recorded head :data:`WALL_MARGIN` from the walls of ``tank_bounds`` (None: open water) meanwhile."""
-    out = []
-    for i in range(len(store)) if episodes is None else episodes:
-        ep = store.episode(i)
-        rows = round(seconds / ep.dt)
-        if starts_at_rest(ep) and len(ep) > rows and _clear(ep.obs[: rows + 1, :2], tank_bounds):
-            out.append(i)
-    return out
+    return episodes_clear_of_walls(store, seconds, episodes=episodes, bounds=tank_bounds, margin=WALL_MARGIN)
 
 
 def load_windows(store, seconds: float, *, episodes=None, tank_bounds=LAB_TANK) -> Windows:
@@ -254,27 +239,19 @@ def prediction_error(x, windows: Windows, lags: dict) -> tuple[float, float]:
     return float(np.sqrt(np.mean(np.sum(d_position**2, axis=-1)))), float(np.sqrt(np.mean(d_heading**2)))
 
 
-def _box() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Low and high ends of :data:`BOUNDS` in the search's scale (log, linear for the delay) and the mask of
-    the log-scaled."""
-    log = np.array([n != COMMAND_DELAY for n in SEARCHED])
-    low, high = (np.array([BOUNDS[n][i] for n in SEARCHED], dtype=np.float64) for i in (0, 1))
-    return np.where(log, np.log(np.where(log, low, 1.0)), low), np.where(log, np.log(high), high), log
+def _box():
+    """The search's :class:`softsim.calibrate.AngleBox` over :data:`BOUNDS` (module docstring)."""
+    return AngleBox(SEARCHED, BOUNDS, linear=(COMMAND_DELAY,))
 
 
 def to_angles(x) -> np.ndarray:
     """The search's angles ``z`` of ``x`` (:data:`SEARCHED` order) inside :data:`BOUNDS` (module docstring)."""
-    low, high, log = _box()
-    x = np.asarray(x, dtype=np.float64)
-    u = (np.where(log, np.log(np.where(log, x, 1.0)), x) - low) / (high - low)
-    return np.arccos(1.0 - 2.0 * np.clip(u, 0.0, 1.0))
+    return _box().to_angles(x)
 
 
 def from_angles(z) -> np.ndarray:
     """The values (:data:`SEARCHED` order) of the search's angles ``z``; every ``z`` is inside :data:`BOUNDS`."""
-    low, high, log = _box()
-    v = low + 0.5 * (1.0 - np.cos(np.asarray(z, dtype=np.float64))) * (high - low)
-    return np.where(log, np.exp(v), v)
+    return _box().from_angles(z)
 
 
 def calibrate(
@@ -352,8 +329,7 @@ def calibrate(
         )
     best = int(np.argmin(history))  # Nelder-Mead's result.x: its best vertex
     x = np.array(trace[best][1:])
-    u = 0.5 * (1.0 - np.cos(to_angles(x)))
-    at_bound = [n for n, ui, f in zip(SEARCHED, u, free, strict=True) if f and (ui <= 1e-4 or ui >= 1 - 1e-4)]
+    at_bound = _box().at_bound(SEARCHED, x, free)
     return {
         "parameters": {n: float(v) for n, v in zip(PARAMETERS, x[: len(PARAMETERS)], strict=True)},
         "at_bound": at_bound,

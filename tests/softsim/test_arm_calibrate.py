@@ -115,7 +115,9 @@ def test_windows_start_at_rest_and_the_camera_lag_is_found(windows, tmp_path):
 
 
 def test_cli_refuses_bad_input(tmp_path, capsys):
-    assert main(["calibrate", "cockroach", "--data", str(tmp_path / "x.zarr"), "--out", str(tmp_path / "p.json")]) == 2
+    assert (
+        main(["calibrate", "arm-markers", "--data", str(tmp_path / "x.zarr"), "--out", str(tmp_path / "p.json")]) == 2
+    )
     assert "has no calibration; softsim calibrate fits arm, fish" in capsys.readouterr().err
     assert main(["calibrate", "arm", "--data", str(tmp_path / "x.zarr"), "--out", str(tmp_path / "no" / "p.json")]) == 2
     assert "does not exist" in capsys.readouterr().err
@@ -141,6 +143,6 @@ def test_datagen_params_simulates_around_the_fit(tmp_path, capsys):
     params.write_text(json.dumps({"robot": "arm", "parameters": {**fitted, "tendon_slack_2": -1.0}}))
     assert main([*args, "--out", str(tmp_path / "bad.zarr")]) == 2
     assert "tendon_slack_2 = -1.0" in capsys.readouterr().err
-    cockroach = ["datagen", "cockroach", "--params", str(params), "--episodes", "1", "--seconds", "1"]
-    assert main([*cockroach, "--out", str(out)]) == 2
+    markers = ["datagen", "arm-markers", "--params", str(params), "--episodes", "1", "--seconds", "1"]
+    assert main([*markers, "--out", str(out)]) == 2
     assert "has no calibration" in capsys.readouterr().err

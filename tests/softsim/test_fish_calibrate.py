@@ -118,8 +118,8 @@ def test_the_cli_dispatches_by_robot(tmp_path, capsys):
     assert main(["calibrate", "submarine", "--data", data, "--out", out]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "'submarine' is not a known robot; softsim calibrate fits arm, fish" in err
-    assert main(["calibrate", "cockroach", "--data", data, "--out", out]) == 2
-    assert "'cockroach' has no calibration" in capsys.readouterr().err
+    assert main(["calibrate", "arm-markers", "--data", data, "--out", out]) == 2
+    assert "'arm-markers' has no calibration" in capsys.readouterr().err
     # the arm through the generic CLI: one window of two periods from rest, one L-BFGS-B iteration
     from softsim.arm import calibrate as arm
     from softsim.arm.config import RodArmConfig
