@@ -281,8 +281,10 @@ def evaluate_tip(model, store, *, times: Sequence[float] = REPORT_TIMES) -> dict
 FRESH_SEED = 1
 """Run seed of the fresh episodes a shipped model is checked on (the recipe's data use seed 0)."""
 
-FRESH_EPISODES = 8
-"""How many fresh episodes (of the recipe's length) a shipped model is checked on."""
+FRESH_EPISODES = 32
+"""How many fresh episodes (of the recipe's length) a shipped model is checked on. With 8 the figure was a
+small sample: the arm-square model's 0.1 s RMSE on the 8 episodes of seed 1 was 2.87 mm, on 32 episodes of
+seeds 1 and 2 2.33 and 2.17 mm, against 2.27 mm on its held-out episodes."""
 
 
 def fresh_tip_rmse(
