@@ -164,6 +164,8 @@ class EmulatedBackpackPlant(EmulatedPlant):
         twin: the lab twin behind the devices (:class:`bridges.twins.cockroach.CockroachTwin`) instead of
             softsim's cockroach; it sets the animal, the camera and the lost frames, so ``config``,
             ``parameters``, ``camera`` and a ``timing`` with lost frames are refused with it.
+        first_world: these animals are worlds ``first_world``... of a larger batch and take the seeds they have
+            there.
 
     Raises:
         ValueError, ConfigError: on a bad argument (one line, naming it).
@@ -188,8 +190,9 @@ class EmulatedBackpackPlant(EmulatedPlant):
         train: TrainShape | None = None,
         key: bytes | None = None,
         twin=None,
+        first_world: int = 0,
     ):
-        super().__init__(world_count=world_count, seed=seed)
+        super().__init__(world_count=world_count, seed=seed, first_world=first_world)
         periods = control_dt / PLANT_DT if isinstance(control_dt, int | float) else math.nan
         if not (abs(periods - round(periods)) < 1e-9 and round(periods) >= 1):
             raise ValueError(f"control_dt = {control_dt!r} s must be whole plant steps of {PLANT_DT} s")
@@ -280,6 +283,40 @@ class EmulatedBackpackPlant(EmulatedPlant):
         self.time = self._steps * self.control_dt
         return self._observe_all()
 
+    def pick_up(self) -> np.ndarray:
+        """Set every animal down at its start pose again, as a lab does between trials, the backpack still
+        connected; then run one control period without a train, so that the tracker has each animal at the
+        start; return that period's observation (world_count, 3).
+
+        Each animal's mechanics restart; its behaviour carries on, its habituation included (softsim's
+        ``CockroachPlant.pick_up``, :meth:`bridges.twins.cockroach_plant.CockroachTwinPlant.pick_up`). The
+        trial after it starts a period after the set-down, wherever the animal has walked by then.
+
+        Raises:
+            RuntimeError: before :meth:`reset`.
+            LinkLost: as :meth:`step`.
+        """
+        if not self._rigs:
+            raise RuntimeError("pick_up before reset")
+        for rig in self._rigs:
+            rig.device.plant.plant.pick_up()
+        idle = np.tile([0.0, ACT_SPEC.low[1]], (self._world_count, 1))
+        return self.step(idle)
+
+    @property
+    def current_step_ua(self) -> float:
+        """The finest current step [uA] of the chip that carries the action's largest current (160 uA) in its
+        255 codes: whole uA by default; every train's current must be a whole number of it.
+
+        Raises:
+            ValueError: no step of the limits carries it.
+        """
+        lim = self.host_config.limits
+        steps_na = [s for s in sorted(lim.step_sizes_na) if s * RHS2116_MAX_CODE >= ACT_SPEC.high[1] * 1000]
+        if not steps_na:
+            raise ValueError(f"no step of {lim.step_sizes_na} nA carries {ACT_SPEC.high[1]} uA in 255 codes")
+        return steps_na[0] / 1000.0
+
     def admissible_actions(self, act) -> tuple[np.ndarray, list[dict]]:
         """An excitation ``act`` (world_count or batch, T, 2), one row a period from the first, as the bridge
         will take it: currents rounded to the chip's finest step that carries 160 uA (whole uA by default),
@@ -294,10 +331,7 @@ class EmulatedBackpackPlant(EmulatedPlant):
         if act.ndim != 3:
             raise ValueError(f"act must have shape (batch, T, 2), got {act.shape}")
         lim = self.host_config.limits
-        steps_na = [s for s in sorted(lim.step_sizes_na) if s * RHS2116_MAX_CODE >= ACT_SPEC.high[1] * 1000]
-        if not steps_na:
-            raise ValueError(f"no step of {lim.step_sizes_na} nA carries {ACT_SPEC.high[1]} uA in 255 codes")
-        step_ua = steps_na[0] / 1000.0
+        step_ua = self.current_step_ua
         period_ms, length_ms = round(self.control_dt * 1000), round(self.train.train_length_s * 1000)
         rest_ms, window_ms = round(lim.rest_min_s * 1000), round(lim.duty_window_s * 1000)
         budget_ms = math.floor(lim.duty_max_fraction * lim.duty_window_s * 1000 + 1e-9)

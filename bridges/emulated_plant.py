@@ -107,21 +107,25 @@ class EmulatedPlant(ABC):
 
     Args:
         world_count: rigs, one a world.
-        seed: seed of the worlds (world w: :func:`world_seed` ``(seed, w)``).
+        seed: seed of the worlds (world w: :func:`world_seed` ``(seed, first_world + w)``).
+        first_world: these worlds are worlds ``first_world``... of a larger batch: each gets the seed it has
+            there (a run split into parts).
 
     Raises:
-        ValueError: ``world_count`` is not an integer >= 1.
+        ValueError: ``world_count`` or ``first_world`` is not an integer (>= 1, >= 0).
     """
 
     _firmware_tick_s: float
     """Period of the emulated firmware's main loop [s] (the robot module's ``FIRMWARE_TICK_S``)."""
     control_dt: float
 
-    def __init__(self, *, world_count: int, seed: int):
+    def __init__(self, *, world_count: int, seed: int, first_world: int = 0):
         if isinstance(world_count, bool) or not isinstance(world_count, int) or world_count < 1:
             raise ValueError(f"world_count = {world_count!r} must be an integer >= 1")
+        if isinstance(first_world, bool) or not isinstance(first_world, int) or first_world < 0:
+            raise ValueError(f"first_world = {first_world!r} must be an integer >= 0")
         self._world_count = world_count
-        self._first_world = 0
+        self._first_world = first_world
         self.seed = seed
         self.time = 0.0
         self._steps = 0
@@ -234,12 +238,12 @@ class PacedEmulatedPlant(EmulatedPlant):
     wall clock and counts the periods that overran.
 
     Args:
-        world_count, seed: as for :class:`EmulatedPlant`.
+        world_count, seed, first_world: as for :class:`EmulatedPlant`.
         realtime: pace each period to the wall clock.
     """
 
-    def __init__(self, *, world_count: int, seed: int, realtime: bool):
-        super().__init__(world_count=world_count, seed=seed)
+    def __init__(self, *, world_count: int, seed: int, realtime: bool, first_world: int = 0):
+        super().__init__(world_count=world_count, seed=seed, first_world=first_world)
         self.realtime = bool(realtime)
         self.overruns = 0
         """Periods that took longer than ``control_dt`` of wall time (``realtime`` only)."""

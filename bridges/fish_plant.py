@@ -165,6 +165,8 @@ class EmulatedFishPlant(PacedEmulatedPlant):
         twin: the lab twin behind the devices (:class:`bridges.twins.fish.FishTwin`) instead of softsim's
             fish; it sets the fish, the camera and the lost frames, so ``config``, ``parameters``,
             ``camera`` and a ``timing`` with lost frames are refused with it.
+        first_world: these fish are worlds ``first_world``... of a larger batch and take the seeds they have
+            there.
 
     Raises:
         ValueError, ConfigError: on a bad argument (one line, naming it).
@@ -188,8 +190,9 @@ class EmulatedFishPlant(PacedEmulatedPlant):
         host_config: FishConfig | None = None,
         device_config: FishDeviceConfig | None = None,
         twin=None,
+        first_world: int = 0,
     ):
-        super().__init__(world_count=world_count, seed=seed, realtime=realtime)
+        super().__init__(world_count=world_count, seed=seed, realtime=realtime, first_world=first_world)
         self.host_config = host_config if host_config is not None else FishConfig()
         periods = control_dt / PLANT_DT if isinstance(control_dt, int | float) else math.nan
         gait_period = 1.0 / self.host_config.gait_rate_hz

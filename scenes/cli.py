@@ -39,8 +39,8 @@ def _scene_parser(scenes, name: str, *, help: str, description: str) -> argparse
         "--plant",
         default="sim",
         help="plant: sim (the simulated robot; default), twin (the lab twin behind the emulated firmware; "
-        "arm-square, arm-obstacle; docs/sim-to-real.md) or emulator (each robot behind its emulated firmware, "
-        "driven through the bridge's wire protocol on a simulated clock)",
+        "arm-square, arm-obstacle, the fish scenes, cockroach-corridor; docs/sim-to-real.md) or emulator (each "
+        "robot behind its emulated firmware, driven through the bridge's wire protocol on a simulated clock)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the trials' draws (default 0)")
     p.add_argument(

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from control.safe_sets import StateBox
-from scenes import report
+from scenes import cockroach_plants, report
 from scenes.cockroach_settings import CONTROLLERS, CockroachControllerConfig, CockroachTrialConfig
 from scenes.cockroach_trials import simulate_lanes
 from scenes.scene_run import ScenePieces, run_scene
@@ -273,8 +273,9 @@ def run_cockroach_corridor(
     **kwargs,
 ) -> dict:
     """Run the scene: ``trials`` trials of each controller; write metrics.json, the figures and the recording
-    (keyword arguments as :func:`scenes.scene_run.run_scene`; the model: ``model``, else with
-    ``rebuild_model`` the default recipe's, built and cached, else the shipped one).
+    (keyword arguments as :func:`scenes.scene_run.run_scene`, ``plant`` among
+    :data:`scenes.cockroach_plants.PLANTS`; the model: ``model``, else with ``rebuild_model`` the default
+    recipe's, built and cached, else the shipped one).
 
     Raises:
         ValueError: on a bad argument or an output that cannot be written, before any work.
@@ -292,6 +293,8 @@ def run_cockroach_corridor(
         figures=lambda result, metrics, task, out: figures(result, metrics, task, trial_config, out),
         table=TABLE,
         paper={**PAPER, "goal": GOAL},
+        plants=cockroach_plants.PLANTS,
+        check_options=lambda plant, configs: cockroach_plants.check_options(plant, configs["trial_config"], task),
     )
     configs = {"trial_config": trial_config, "settings": settings or CockroachControllerConfig()}
     return run_scene(pieces, task, controllers=controllers, settings=configs, **kwargs)

@@ -22,7 +22,8 @@ class CockroachGroup(Group, ABC):
 
     Subclasses choose the codes and currents (:meth:`choose`); this class checks each train against the
     animal's schedule before it is sent (a refused train becomes no stimulus and is counted), stops
-    stimulating an animal once its trial is done, and keeps the records."""
+    stimulating an animal once its trial is done, and keeps the records. ``plant`` is one of
+    :mod:`scenes.cockroach_plants` (the observation the controller sees, the truth the records keep)."""
 
     def __init__(self, name, plant, task, *, camera_seeds, trial_config: CockroachTrialConfig, frames):
         super().__init__(name, plant)
@@ -46,19 +47,20 @@ class CockroachGroup(Group, ABC):
     def observe(self, k, obs) -> None:
         W = obs.shape[0]
         noise = np.array([rng.normal(0.0, 1.0, 3) for rng in self.rngs])
-        measured = obs.copy()
-        measured[:, :2] += self.trial_config.camera_noise * noise[:, :2]
-        measured[:, 2] += self.trial_config.heading_noise * noise[:, 2]
+        measured = np.asarray(obs, dtype=np.float64).copy()
+        if self.plant.scene_camera:  # through the bridge the observation is the tracker's already
+            measured[:, :2] += self.trial_config.camera_noise * noise[:, :2]
+            measured[:, 2] += self.trial_config.heading_noise * noise[:, 2]
         previous = measured if self.previous is None else self.previous
         self.state = _state(previous, measured, self.task.control_dt)
         self.previous = measured
-        self.trial["pose"].append(obs.copy())
+        pose = self.plant.pose(obs)  # the truth (scenes.cockroach_plants)
+        self.trial["pose"].append(pose)
         self.trial["measured"].append(measured)
-        self.trial["gain"].append(self.plant.state_0.gain.numpy().astype(np.float64))
-        self.done |= obs[:, 0] >= self.task.target
+        self.trial["gain"].append(self.plant.gain())
+        self.done |= pose[:, 0] >= self.task.target
         if self.frames is not None and self.round == 0:
-            foot = self.plant.state_0.foot_position  # the legged template's stance foot (None if averaged)
-            self.frames.append((obs[0].copy(), None if foot is None else foot.numpy()[0].astype(np.float64)))
+            self.frames.append((pose[0].copy(), self.plant.stance_foot()))  # the stance foot: None if averaged
         assert measured.shape == (W, 3)
 
     def plan(self, k, obs):

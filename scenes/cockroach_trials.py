@@ -36,13 +36,14 @@ from scenes.cockroach_groups import (
     NoStimulation,
     SamplingStimulation,
 )
+from scenes.cockroach_plants import check_options, make_plant
 from scenes.cockroach_settings import (
     CONTROLLERS,
     CockroachControllerConfig,
     CockroachTrialConfig,
     animal_parameters,
 )
-from scenes.trials import check_count, run_checkpoint_lanes, run_periods, stream_seed
+from scenes.trials import check_count, close_plants, run_checkpoint_lanes, run_periods, stream_seed
 
 STATE_DIM, ACTION_DIM = 6, 2
 """The model's state (softsim.cockroach.history.STATE_NAMES) and the command (stimulus code, current)."""
@@ -132,6 +133,7 @@ def simulate(
     keep_frames: bool = False,
     progress: bool = False,
     name: str = "cockroach",
+    plant: str = "sim",
 ) -> dict:
     """Run ``trials`` trials of every controller on ``task``; return the per-period records.
 
@@ -147,23 +149,30 @@ def simulate(
         keep_frames: also return the first controller's animal 0 pose and stance foot (None for the averaged
             template) per period of its first trial.
         progress, name: a progress bar per round and its label.
+        plant: one of :data:`scenes.cockroach_plants.PLANTS`: ``"sim"`` softsim's animals, ``"emulator"`` each
+            behind its emulated backpack (the scene's tracker noise as the camera's), ``"twin"`` the lab twin in
+            its arena behind the same (its own animal and tracker: the draws and the scene's tracker give way to
+            it; ``parameters`` in the result are still the draws, unused).
 
     Returns:
         ``{"parameters": [per animal], "steps": T, "eps": the lateral bound or None, "groups": {controller:
         records}}``; records over (trial, period): ``pose`` and ``measured`` (W, T + 1, 3), ``gain``
         (W, T + 1) (the animal's true habituation gain), ``commands`` (W, T, 2) as sent, ``refused`` (a train
         the limits refused at sending), ``intervened``, ``fallback``, ``h``, ``mismatch``, ``prediction_error``,
-        ``step_s`` (W, T), and ``stimulations_before`` (W,) (the animal's trains before the trial).
+        ``step_s`` (W, T), and ``stimulations_before`` (W,) (the animal's trains before the trial); through
+        the bridge also ``"link"`` per controller (:meth:`bridges.backpack_plant.EmulatedBackpackPlant.
+        link_statistics`). The pose and the gain are the animal's true ones on every plant.
 
     Raises:
-        ValueError: on a bad argument or a model that does not fit the cockroach.
+        ValueError: on a bad argument, a setting the plant cannot honour or a model that does not fit the
+            cockroach.
     """
-    from softsim.cockroach import CockroachConfig, CockroachPlant
     from softsim.cockroach.history import STIMULUS_HISTORY
     from softsim.device import resolve_device
 
     trial_config = trial_config or CockroachTrialConfig()
     settings = settings or CockroachControllerConfig()
+    check_options(plant, trial_config, task)
     check_count("trials", trials)
     if not controllers or any(c not in CONTROLLERS for c in controllers):
         raise ValueError(f"controllers must be a non-empty subset of {CONTROLLERS}, got {tuple(controllers)}")
@@ -191,13 +200,8 @@ def simulate(
     frames = [] if keep_frames else None
     groups: list[CockroachGroup] = []
     for controller in controllers:
-        plant = CockroachPlant(
-            CockroachConfig(),
-            world_count=animals,
-            device=device,
-            seed=stream_seed(seed, 3),
-            control_dt=task.control_dt,
-            **stacked,
+        batch = make_plant(
+            plant, task, trial_config, animals=animals, seed=stream_seed(seed, 3), device=device, parameters=stacked
         )
         common = dict(
             camera_seeds=[stream_seed(seed, 1, a) for a in range(animals)],
@@ -205,9 +209,9 @@ def simulate(
             frames=frames if not groups else None,
         )
         if controller == "none":
-            group = NoStimulation(controller, plant, task, **common)
+            group = NoStimulation(controller, batch, task, **common)
         elif controller == "continuous":
-            group = ContinuousStimulation(controller, plant, task, settings=settings, **common)
+            group = ContinuousStimulation(controller, batch, task, settings=settings, **common)
         else:
             net = model.to(tdev).eval()
             eps = lateral_eps(net, settings.horizon)
@@ -218,7 +222,7 @@ def simulate(
             ]
             group = SamplingStimulation(
                 controller,
-                plant,
+                batch,
                 task,
                 controllers=[c for c, _ in built],
                 costs=[cost for _, cost in built],
@@ -229,15 +233,22 @@ def simulate(
             group.seeds = [stream_seed(seed, 2, a) for a in range(animals)]
         groups.append(group)
 
-    for r in range(rounds):
-        run_periods(groups, steps, device=device, name=f"{name} trial {r + 1}/{rounds}", progress=progress)
-        for g in groups:
-            g.finish_round(steps)
+    try:
+        for r in range(rounds):
+            run_periods(groups, steps, device=device, name=f"{name} trial {r + 1}/{rounds}", progress=progress)
+            for g in groups:
+                g.finish_round(steps)
+    finally:
+        close_plants(groups)  # the emulated backpacks' links
+    records = {g.name: g.records(trials) for g in groups}
+    for g in groups:
+        if hasattr(g.plant, "link_statistics"):
+            records[g.name]["link"] = g.plant.link_statistics()
     return {
         "parameters": parameters,
         "steps": steps,
         "eps": None if eps is None else eps.tolist(),
-        "groups": {g.name: g.records(trials) for g in groups},
+        "groups": records,
         **({"frames": frames} if keep_frames else {}),
     }
 

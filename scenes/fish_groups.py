@@ -39,12 +39,12 @@ class _Camera:
 
 
 class FishGroup(Group):
-    """One controller's fish over all trials and the records every fish scene keeps."""
+    """One controller's fish over all trials and the records every fish scene keeps; ``plant`` is one of
+    :mod:`scenes.fish_plants` (the observation the controller sees, the truth the records keep)."""
 
     def __init__(self, name, plant, task, camera, guide, *, frames: list | None):
         super().__init__(name, plant)
         self.task, self.camera, self.guide, self.frames = task, camera, guide, frames
-        self.config = plant.config
         self.pose, self.body, self.observed, self.commands = [], [], [], []
         self.clearance: dict[str, list] = {}
         self.intervened, self.fallback, self.step_s, self.prediction_error = [], [], [], []
@@ -56,10 +56,8 @@ class FishGroup(Group):
         return obs
 
     def observe(self, k, obs) -> None:
-        from softsim.fish.observe import body_kinematics
-
-        body = body_kinematics(self.plant.model, self.plant.state)["body_points"]
-        self.pose.append(obs[:, :3].astype(np.float64))
+        body = self.plant.body_points()  # the truth (scenes.fish_plants), whatever the plant observes
+        self.pose.append(self.plant.pose(obs))
         self.body.append(body)
         for key, value in self.task.clearances(body).items():
             self.clearance.setdefault(key, []).append(np.asarray(value, dtype=np.float64))

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scenes import report
+from scenes import fish_plants, report
 from scenes.fish_settings import FishControllerConfig, FishTrialConfig
 from scenes.fish_trials import CONTROLLERS, simulate_lanes
 from scenes.scene_run import ScenePieces
@@ -27,8 +27,9 @@ __all__ = [
     "trial_inputs",
 ]
 
-PLANTS = ("sim",)
-"""The plants the fish scenes run on: the simulated fish."""
+PLANTS = fish_plants.PLANTS
+"""The plants the fish scenes run on: softsim's fish, each behind its emulated STM32, or the lab twin
+(:mod:`scenes.fish_plants`)."""
 
 SHIPPED = "fish"
 """The shipped fish model (scenes/models/fish.pt), built with scenes.fish_model's default recipe."""
@@ -108,7 +109,7 @@ def run_scene(
         figures: ``figures(result, metrics, task, out) -> [file names]``.
         paper: the paper's figures for the task, written to metrics.json.
         trial_config, settings: the trials' fish and sensing, the controllers' settings.
-        **kwargs: trials, out, device, plant (``"sim"`` only), seed, cache_dir, model, rebuild_model, seconds,
+        **kwargs: trials, out, device, plant (:data:`PLANTS`), seed, cache_dir, model, rebuild_model, seconds,
             record, processes, ray (refused), progress, log: as :func:`scenes.scene_run.run_scene`.
 
     Returns:
@@ -129,6 +130,7 @@ def run_scene(
         table=table,
         paper=paper,
         plants=PLANTS,
+        check_options=lambda plant, configs: fish_plants.check_options(plant, configs["trial_config"]),
     )
     configs = {"trial_config": trial_config or FishTrialConfig(), "settings": settings or FishControllerConfig()}
     return run_scene_with(pieces, task, controllers=controllers, settings=configs, **kwargs)

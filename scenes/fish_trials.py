@@ -33,8 +33,9 @@ from control.sbmpc import SBMPC
 from control.shared_rollout import DrawnSampler, SharedRollout
 from control.soft_sets import SoftSetPenalty
 from scenes.fish_groups import HEADING_LIMIT, FishGroup, PIDGroup, SamplingGroup, _Camera
+from scenes.fish_plants import check_options, make_plant
 from scenes.fish_settings import FishControllerConfig, FishTrialConfig, draw_fish_parameters
-from scenes.trials import check_count, run_checkpoint_lanes, run_periods, stream_seed
+from scenes.trials import check_count, close_plants, run_checkpoint_lanes, run_periods, stream_seed
 
 __all__ = [
     "ACTION_DIM",
@@ -209,6 +210,7 @@ def simulate(
     progress: bool = False,
     name: str = "fish",
     trial_window: tuple[int, int] | None = None,
+    plant: str = "sim",
 ) -> dict:
     """Run ``trials`` trials of every controller in ``controllers`` on ``task``; return the per-period records.
 
@@ -223,6 +225,10 @@ def simulate(
         keep_frames: also return trial 0's body points (5, 2) of the first controller per period.
         progress, name: a progress bar and its label.
         trial_window: ``(first, total)``: trials ``first`` .. ``first + trials - 1`` of a run of ``total``.
+        plant: one of :data:`scenes.fish_plants.PLANTS`: ``"sim"`` softsim's fish, ``"emulator"`` each behind
+            its emulated STM32 and radio (the scene's camera as the tracker's), ``"twin"`` the lab twin in the
+            task's tank behind the same (its own fish and camera: the trials' draws and the scene's camera
+            give way to it; ``parameters`` in the result are still the draws, unused).
 
     Returns:
         ``{"parameters": [per trial], "steps": T, "eps": the outline bound (outline_eps) or None,
@@ -231,16 +237,18 @@ def simulate(
         (the late camera), ``commands`` (W, T, 3), ``reference`` (W, T, 2) (the point each controller
         followed, for period k + 1), ``clearance_<name>`` (W, T + 1) per task clearance [m], ``intervened``,
         ``fallback``, ``step_s``, ``prediction_error``, ``mismatch`` (the CBF's delta_hat [m]) and ``h``
-        (W, T) (the hard set's h of the controller's state estimate [m]; NaN for the PIDs).
+        (W, T) (the hard set's h of the controller's state estimate [m]; NaN for the PIDs); through the bridge
+        also ``"link"`` per controller (:meth:`bridges.fish_plant.EmulatedFishPlant.link_statistics`). The pose
+        and the body are the fish's true ones on every plant.
 
     Raises:
-        ValueError: on a bad argument or a model that does not fit the fish.
+        ValueError: on a bad argument, a setting the plant cannot honour or a model that does not fit the fish.
     """
     from softsim.device import resolve_device
-    from softsim.fish.plant import FishPlant
 
     trial_config = trial_config or FishTrialConfig()
     settings = settings or FishControllerConfig()
+    check_options(plant, trial_config)
     check_count("trials", trials)
     first, total = (0, trials) if trial_window is None else trial_window
     if not 0 <= first <= total - trials:
@@ -259,7 +267,6 @@ def simulate(
     model = model.to(tdev).eval()
     steps = task.step_count(seconds)
     H, dt = settings.horizon, task.control_dt
-    delay = round(trial_config.camera_latency / dt)
     reach = task.safe_set().reach
     eps = outline_eps(model, H, reach) if "sbmpc-cbf" in controllers else None
 
@@ -287,22 +294,27 @@ def simulate(
     groups: list[FishGroup] = []
     for controller in controllers:
         kind = CONTROLLERS[controller]
-        plant = FishPlant(
+        fish, latency = make_plant(
+            plant,
             config,
-            world_count=trials,
-            device=device,
-            seed=[(stream_seed(seed, 3, i),) for i in indices],
+            trial_config,
+            trials=trials,
+            first=first,
+            seed=seed,
             control_dt=dt,
-            **stacked,
+            device=device,
+            parameters=stacked,
         )
-        camera = _Camera([stream_seed(seed, 1, i) for i in indices], trial_config.camera_noise,
-                         trial_config.speed_noise, delay)  # fmt: skip
+        delay = round(latency / dt)  # what the observer carries forward with the model
+        # the scene's camera on softsim's fish; through the bridge the observation is the lab's already
+        noise = (trial_config.camera_noise, trial_config.speed_noise, delay) if fish.scene_camera else (0.0, 0.0, 0)
+        camera = _Camera([stream_seed(seed, 1, i) for i in indices], *noise)
         kept = frames if not groups else None
         guide = task.guidance(trials=trials, steps=steps, horizon=H)
         if kind.startswith("pid"):
             group = PIDGroup(
                 controller,
-                plant,
+                fish,
                 task,
                 camera,
                 guide,
@@ -316,7 +328,7 @@ def simulate(
             costs = [make_cost(kind == "cbf") for _ in indices]
             group = SamplingGroup(
                 controller,
-                plant,
+                fish,
                 task,
                 camera,
                 guide,
@@ -352,7 +364,10 @@ def simulate(
             )
         groups.append(group)
 
-    run_periods(groups, steps, device=device, name=name, progress=progress)
+    try:
+        run_periods(groups, steps, device=device, name=name, progress=progress)
+    finally:
+        close_plants(groups)  # the emulated fish's links
     result = {
         "parameters": parameters,
         "steps": steps,
@@ -360,6 +375,9 @@ def simulate(
         "amplitude_limit": settings.amplitude_limit,
         "groups": {g.name: g.records() for g in groups},
     }
+    for g in groups:
+        if hasattr(g.plant, "link_statistics"):
+            result["groups"][g.name]["link"] = g.plant.link_statistics()
     if keep_frames:
         result["frames"] = frames
     return result

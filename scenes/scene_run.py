@@ -1,6 +1,6 @@
-"""What a scene's ``run_*`` function does around its trials, for the scenes that run on the simulated robot:
-check the arguments and outputs before any work, find the model, run the trials over processes, and write
-``metrics.json``, the figures and the rerun recording of trial 0, then print the table.
+"""What a scene's ``run_*`` function does around its trials: check the arguments, the outputs and what the
+plant can honour (:data:`scenes.trials.PLANTS`) before any work, find the model, run the trials over processes,
+and write ``metrics.json``, the figures and the rerun recording of trial 0, then print the table.
 
 A scene supplies its pieces (:class:`ScenePieces`); the fish scenes (``scenes.fish_run``) and
 ``cockroach-corridor`` run through :func:`run_scene`.
@@ -31,7 +31,7 @@ class ScenePieces:
     """``(model, *, rebuild_model, cache, device, progress, say) -> (checkpoint path, source)``."""
     simulate_lanes: Callable
     """``(model_path, task, *, processes, controllers, progress, keep_frames, trials, seed, seconds, device, name,
-    **settings) -> result``."""
+    plant, **settings) -> result``."""
     write_recording: Callable
     """``(path, result, task)``: the rerun recording of trial 0."""
     summarize: Callable
@@ -43,7 +43,10 @@ class ScenePieces:
     paper: dict
     """The paper's figures for the task (and a goal, if any), written to metrics.json."""
     plants: tuple[str, ...] = ("sim",)
-    """The plants the scene runs on."""
+    """The plants the scene runs on (among :data:`scenes.trials.PLANTS`)."""
+    check_options: Callable | None = None
+    """``(plant, settings) -> None``: a ValueError for a setting the plant cannot honour (e.g. a camera the
+    twin replaces with its own; :func:`scenes.trials.refuse_options`), called before any work."""
 
 
 def run_scene(
@@ -107,6 +110,8 @@ def run_scene(
         plants=pieces.plants,
         robot=pieces.robot,
     )
+    if pieces.check_options is not None:
+        pieces.check_options(plant, settings)
     model_path, source = pieces.resolve_model(
         model, rebuild_model=rebuild_model, cache=plan.cache, device=device, progress=progress, say=plan.say
     )
@@ -123,6 +128,7 @@ def run_scene(
         seconds=seconds,
         device=device,
         name=scene,
+        plant=plant,
         **settings,
     )
     if record:

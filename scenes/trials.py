@@ -24,11 +24,15 @@ from functools import partial
 import numpy as np
 
 __all__ = [
+    "PLANTS",
     "Group",
     "RayConfig",
     "check_count",
+    "check_plant",
     "check_seed",
+    "close_plants",
     "default_processes",
+    "refuse_options",
     "run_checkpoint_lanes",
     "run_lanes",
     "run_on_ray",
@@ -36,6 +40,49 @@ __all__ = [
     "stream_seed",
     "trial_rng",
 ]
+
+
+PLANTS = ("sim", "emulator", "twin")
+"""What a scene's trials can run on: ``sim``, softsim's simulated robot stepped directly; ``emulator``, each
+robot behind its emulated firmware, driven through the bridge's wire protocol on a simulated clock;
+``twin``, the robot's lab twin behind the same firmware (docs/sim-to-real.md). Each scene says which it
+takes."""
+
+
+def check_plant(plant, plants=PLANTS) -> str:
+    """``plant`` if it is one of ``plants``, else a one-line ValueError naming them."""
+    if not isinstance(plant, str) or plant not in plants:
+        raise ValueError(f"plant = {plant!r} is not one of the plants this scene runs on: {', '.join(plants)}")
+    return plant
+
+
+def refuse_options(plant: str, config, refused: dict) -> None:
+    """A ValueError if ``config`` (a dataclass) sets a field that ``plant`` cannot honour.
+
+    ``refused`` maps a plant to ``(fields, reason)``: on that plant each of ``fields`` must keep its default
+    (the plant sets it itself, ``reason`` says how); a field given another value is named, with the value
+    and the default, in one line. A plant not in ``refused`` honours every field.
+    """
+    import dataclasses
+
+    if plant not in refused:
+        return
+    fields, reason = refused[plant]
+    defaults = {f.name: f.default for f in dataclasses.fields(config)}
+    given = [name for name in fields if getattr(config, name) != defaults[name]]
+    if given:
+        named = ", ".join(f"{name} = {getattr(config, name)!r} (default {defaults[name]!r})" for name in given)
+        raise ValueError(
+            f"plant = {plant!r} cannot honour {type(config).__name__}.{named}: {reason}; "
+            "leave it at its default or run on another plant"
+        )
+
+
+def close_plants(groups) -> None:
+    """Close every group's plant that has a ``close`` (the emulated plants' links)."""
+    for g in groups:
+        if hasattr(g.plant, "close"):
+            g.plant.close()
 
 
 def check_count(name: str, value) -> int:

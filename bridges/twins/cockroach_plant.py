@@ -125,6 +125,24 @@ class CockroachTwinPlant:
         """Physics steps since the reset with the animal touching a wall or an obstacle."""
         return self.observe()
 
+    def pick_up(self) -> np.ndarray:
+        """Set the animal down at ``twin.initial_pose`` again, at rest, as a lab picks it up between trials;
+        return the observation (1, 3).
+
+        The mechanics restart (pose, velocity, wall contact); the behaviour carries on, as softsim's
+        ``CockroachPlant.pick_up``: the habituation trace, a train or response in progress and its drives, the
+        walk/stop bout, the meander and the random stream. :attr:`time` goes on too.
+        """
+        body = self._body
+        x, y, heading = (float(v) for v in self.twin.initial_pose)
+        body.angle = heading
+        body.position = (x, y)
+        body.velocity, body.angular_velocity = (0.0, 0.0), 0.0
+        self._space.reindex_shapes_for_body(body)
+        self._normals = []
+        self._wall_sense = self._walls_faced = 0
+        return self.observe()
+
     def step(self, u) -> np.ndarray:
         """Hold ``u`` (stimulus code, current [uA]), shape (2,) or (1, 2), for one plant step; a code starts a
         train at the step's start. Returns the observation (1, 3).

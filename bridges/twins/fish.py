@@ -75,7 +75,7 @@ from bridges.twins.checks import (
 from softsim.fish.config import FishConfig
 from softsim.fish.observe import ACCEL_RANGE, ACT_SPEC, GYRO_RANGE, OBS_SPEC
 
-__all__ = ["FishTwin", "FishTwinPlant"]
+__all__ = ["FishTwin", "FishTwinPlant", "twin_in_tank"]
 
 _FISH = FishConfig()
 """softsim's default fish: the size, the tank and the start the twin shares with it."""
@@ -244,6 +244,29 @@ class FishTwin:
         return TankCamera(noise_std=self.camera_noise_std, latency=self.camera_latency)
 
 
+def twin_in_tank(tank, twin: FishTwin | None = None) -> FishTwin:
+    """``twin`` (default :class:`FishTwin`) in the tank of ``tank``, a :class:`softsim.fish.FishConfig`: its
+    walls, the circles its spherical obstacles cut in the swim plane, and its start pose; the twin's own
+    physics and sensing otherwise (what a scene's tank looks like in the lab).
+
+    Raises:
+        ValueError: ``tank`` is open water (``tank_bounds`` None): the twin's tank has walls.
+    """
+    import dataclasses
+
+    if tank.tank_bounds is None:
+        raise ValueError("the fish's twin swims in a tank with walls; this scene's fish is in open water")
+    circles = tuple(
+        (float(x), float(y), math.sqrt(r * r - z * z)) for x, y, z, r in tank.obstacles if abs(z) < r
+    )  # a sphere that does not reach the swim plane is no obstacle there
+    return dataclasses.replace(
+        twin if twin is not None else FishTwin(),
+        tank_bounds=tuple(float(v) for v in tank.tank_bounds),
+        obstacles=circles,
+        initial_pose=tuple(float(v) for v in tank.initial_pose),
+    )
+
+
 class FishTwinPlant:
     """One twin fish with the interface :class:`bridges.emulators.fish.FishEmulator` steps (that of a one-world
     :class:`softsim.fish.FishPlant`): ``dt``, ``time``, ``reset() -> obs``, ``step(u) -> obs`` with softsim's
@@ -356,6 +379,20 @@ class FishTwinPlant:
     def servo_angle(self) -> float:
         """The servo's angle [rad] (the fin's is this plus ``twin.fin_misalignment``)."""
         return self._servo
+
+    def body_points(self) -> np.ndarray:
+        """The outline's points (5, 2) [m] in softsim's order (``softsim.fish.observe.body_kinematics``): nose,
+        servo joint, then along the rigid tail at the fin's angle the points at softsim's link lengths
+        (joint 1, joint 2) and the trailing edge; the truth, not the camera's."""
+        tw, body = self.twin, self._body
+        fin = self._servo + tw.fin_misalignment
+        along = np.cumsum([_FISH.link1_length, _FISH.link2_length, _FISH.fin_length])
+        along *= tw.tail_length / along[-1]  # softsim's joints at their share of the twin's tail
+        tail = np.column_stack([-tw.joint - along * math.cos(fin), -along * math.sin(fin)])
+        local = np.vstack([[tw.nose, 0.0], [-tw.joint, 0.0], tail])
+        c, s = math.cos(body.angle), math.sin(body.angle)
+        rotation = np.array([[c, -s], [s, c]])
+        return np.array([body.position.x, body.position.y]) + local @ rotation.T
 
     @property
     def space(self):

@@ -328,3 +328,32 @@ def test_bad_input_is_a_one_line_error(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "pymunk", None)
     with pytest.raises(ModuleNotFoundError, match=r"pip install 'softsim\[twin\]'"):
         CockroachTwinPlant()
+
+
+def test_picked_up_the_animal_restarts_at_the_start_and_its_habituation_carries_on():
+    """The twin's pick_up: the pose and velocity of the start, the trace (and time) as they were. Behind the
+    backpack: the animal set down, then one period without a train, the link still up (the same boot)."""
+    tw = CockroachTwin(**RELIABLE)
+    plant = CockroachTwinPlant(tw, seed=3)
+    plant.step([1.0, 100.0])
+    _run(plant, REST, 40)
+    trace, time_s = plant.trace, plant.time
+    assert np.linalg.norm(plant.observe()[0, :2]) > 0.05
+    obs = plant.pick_up()
+    assert np.array_equal(obs, np.array([tw.initial_pose])) and plant.forward_speed == 0.0 and plant.yaw_rate == 0.0
+    assert plant.trace == trace and plant.time == time_s and len(plant.trains) == 1
+
+    bridged = EmulatedBackpackPlant(world_count=2, twin=CockroachTwin(), seed=1, key=TEST_KEY)
+    with pytest.raises(RuntimeError, match="pick_up before reset"):
+        bridged.pick_up()
+    bridged.reset()
+    for _ in range(20):
+        bridged.step(np.array([[1.0, 100.0], [0.0, 80.0]]) if bridged.time == 0 else np.tile(REST, (2, 1)))
+    boots = [d.boot_nonce for d in bridged.devices]
+    traces = [a.trace for a in bridged.animals]
+    sent = bridged.link_statistics()["frames_sent"]
+    obs = bridged.pick_up()
+    assert np.allclose(obs[:, :2], 0.0, atol=0.03) and bridged.time == 10.5  # a period after the set-down
+    assert np.allclose([a.trace for a in bridged.animals], np.array(traces) * math.exp(-0.5 / tw.recovery_time))
+    assert bridged.link_statistics()["frames_sent"] > sent and bridged.link_statistics()["trains_delivered"] == 1
+    assert [d.boot_nonce for d in bridged.devices] == boots

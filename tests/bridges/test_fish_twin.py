@@ -271,3 +271,37 @@ def test_bad_input_is_a_one_line_error(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "pymunk", None)
     with pytest.raises(ModuleNotFoundError, match=r"pip install 'softsim\[twin\]'"):
         FishTwinPlant()
+
+
+def test_the_outline_follows_the_rigid_tail_and_a_scenes_tank_is_the_twins():
+    """The body points (softsim's order): straight at rest along the heading, nose to trailing edge the twin's
+    length; at a held servo angle the tail's points lie on one line from the servo joint at the fin's angle.
+    In a scene's tank the twin takes its walls, the circles of its spheres in the swim plane and its start."""
+    from bridges.twins.fish import twin_in_tank
+    from softsim.fish.config import FishConfig
+
+    tw = FishTwin(fin_misalignment=0.0)
+    plant = FishTwinPlant(tw, seed=0)
+    plant.reset(pose=(0.5, -0.2, 0.7))
+    points = plant.body_points()
+    e = np.array([math.cos(0.7), math.sin(0.7)])
+    assert np.allclose(points[0], np.array([0.5, -0.2]) + tw.nose * e)
+    assert np.allclose(points[-1], np.array([0.5, -0.2]) - (tw.joint + tw.tail_length) * e)
+    d = points[1:] - points[0]
+    assert np.allclose(d[:, 0] * e[1] - d[:, 1] * e[0], 0.0, atol=1e-12)  # on the axis
+    for _ in range(25):  # a held bias: the servo settles at it
+        obs = plant.step([0.0, 0.5, 0.3])
+    points, heading = plant.body_points(), obs[0, 2]
+    tail = points[2:] - points[1]
+    angles = np.arctan2(tail[:, 1], tail[:, 0]) - (heading + math.pi)
+    assert np.allclose(np.remainder(angles - plant.servo_angle + math.pi, 2 * math.pi) - math.pi, 0.0, atol=1e-9)
+    assert np.isclose(np.linalg.norm(tail[-1]), tw.tail_length)
+
+    tank = FishConfig(tank_bounds=(-4.0, 4.0, -2.5, 2.5), obstacles=((1.3, 0.0, 0.0, 0.6), (0, 1, 0.3, 0.5)),
+                      initial_pose=(0.0, 0.0, -math.pi / 2))  # fmt: skip
+    placed = twin_in_tank(tank)
+    assert placed.tank_bounds == (-4.0, 4.0, -2.5, 2.5) and placed.initial_pose == (0.0, 0.0, -math.pi / 2)
+    assert placed.obstacles == ((1.3, 0.0, 0.6), (0.0, 1.0, 0.4))
+    assert placed.thrust_gain == FishTwin().thrust_gain  # its own physics otherwise
+    with pytest.raises(ValueError, match="open water"):
+        twin_in_tank(FishConfig(tank_bounds=None))

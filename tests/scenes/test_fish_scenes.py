@@ -83,7 +83,9 @@ def test_two_seeded_runs_are_identical():
         (["fish-figure8", "--obstacle-radius", "1.25"], "overlaps the fish's start"),
         (["fish-tracking", "--radius", "2.4"], "inside the tank"),
         (["fish-tight-turn", "--width", "1.6"], "exceed half the width"),
-        (["fish-tracking", "--plant", "emulator"], "not one of the plants"),
+        (["fish-tracking", "--plant", "hardware"], "not one of the plants"),
+        (["fish-figure8", "--plant", "twin", "--camera-noise", "0.01"], "cannot honour FishTrialConfig.camera_noise"),
+        (["fish-tracking", "--plant", "twin", "--spread", "0.5"], "cannot honour FishTrialConfig.spread"),
         (["fish-figure8", "--amplitude-limit", "40"], "amplitude_limit"),
     ],
 )
