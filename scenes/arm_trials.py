@@ -32,7 +32,7 @@ from control.soft_sets import SoftSetPenalty
 from scenes.arm_groups import BEND_DIM, ArmGroup, PIDGroup, SamplingGroup
 from scenes.arm_layout import TIP_LAYOUT, ArmLayout, tip_eps
 from scenes.arm_settings import ControllerConfig, TrialConfig, draw_trial_parameters
-from scenes.trials import RayConfig, check_count, run_lanes, run_on_ray, run_periods, stream_seed
+from scenes.trials import RayConfig, check_count, refuse_options, run_lanes, run_on_ray, run_periods, stream_seed
 from softsim.arm import datagen as arm_datagen
 from softsim.arm.config import CameraConfig, RodArmConfig
 from softsim.arm.kernels import TENDON_COUNT
@@ -92,6 +92,16 @@ def tendon_directions(arm: RodArmConfig) -> np.ndarray:
 def bend_limit(directions: np.ndarray, common: float) -> float:
     """Largest |v_x|, |v_y| [rad] for which every capstan command ``D v + common`` stays in the training box."""
     return (arm_datagen.COMMAND_LIMIT - common) / float(np.abs(directions).sum(axis=1).max())
+
+
+_TWIN_REFUSED = {
+    "twin": (
+        ("spread", "nominal_slack", "camera_noise", "camera_latency"),
+        "the twin has its own arm and camera (1.3 E0, 2.6 c0, 1.2-2.4 mm of slack, 1 mm / 40 ms, 1 % lost "
+        "frames; bridges.twins.arm)",
+    )
+}
+"""The trial settings the arm's twin replaces with its own (:func:`scenes.trials.refuse_options`)."""
 
 
 def _make_plant(kind: str, trial_config: TrialConfig, arm: RodArmConfig, **options):
@@ -223,6 +233,7 @@ def simulate(
     if plant not in PLANTS:
         raise ValueError(f"plant = {plant!r} is not one of {PLANTS}")
     trial_config = trial_config or TrialConfig()
+    refuse_options(plant, trial_config, _TWIN_REFUSED)
     if trial_config.realtime and plant == "sim":
         raise ValueError("realtime pacing needs the emulated controllers (plant = 'emulator' or 'twin')")
     settings = settings or ControllerConfig()
