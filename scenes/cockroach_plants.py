@@ -27,7 +27,7 @@ import dataclasses
 import numpy as np
 
 from scenes.cockroach_settings import CockroachTrialConfig
-from scenes.trials import PLANTS, check_plant, refuse_options
+from scenes.trials import PLANTS, BridgedView, PlantView, check_plant, refuse_options
 
 __all__ = ["ARENA_MARGIN", "PLANTS", "BridgedAnimals", "SimAnimals", "check_options", "make_plant", "twin_arena"]
 
@@ -74,21 +74,11 @@ def twin_arena(task, twin=None):
     return dataclasses.replace(twin, arena_bounds=bounds, initial_pose=(0.0, 0.0, 0.0))
 
 
-class SimAnimals:
+class SimAnimals(PlantView):
     """softsim's batched cockroaches (:class:`softsim.cockroach.CockroachPlant`): the observation is the truth."""
 
     scene_camera = True
     """The scene's tracker noise acts on the observation (in the groups)."""
-
-    def __init__(self, plant):
-        self.plant = plant
-        self.control_dt, self.world_count = plant.control_dt, plant.world_count
-
-    def reset(self) -> np.ndarray:
-        return self.plant.reset()
-
-    def step(self, u) -> np.ndarray:
-        return self.plant.step(u)
 
     def pick_up(self) -> np.ndarray:
         return self.plant.pick_up()
@@ -107,7 +97,7 @@ class SimAnimals:
         return None if foot is None else foot.numpy()[0].astype(np.float64)
 
 
-class BridgedAnimals:
+class BridgedAnimals(BridgedView):
     """Animals behind their emulated backpacks (:class:`bridges.backpack_plant.EmulatedBackpackPlant`): the
     observation is the host's tracker, the truth the animals' own behind the devices."""
 
@@ -115,12 +105,8 @@ class BridgedAnimals:
     """The observation is the lab's already: the groups add no tracker noise of their own."""
 
     def __init__(self, plant):
-        self.plant = plant
-        self.control_dt, self.world_count = plant.control_dt, plant.world_count
+        super().__init__(plant)
         self.current_step_ua = plant.current_step_ua
-
-    def reset(self) -> np.ndarray:
-        return self.plant.reset()
 
     def step(self, u) -> np.ndarray:
         """``u`` (W, 2) with each current rounded to the stimulator's step (whole uA), as a lab's host sends it
@@ -131,12 +117,6 @@ class BridgedAnimals:
 
     def pick_up(self) -> np.ndarray:
         return self.plant.pick_up()
-
-    def close(self) -> None:
-        self.plant.close()
-
-    def link_statistics(self) -> dict:
-        return self.plant.link_statistics()
 
     def pose(self, obs: np.ndarray) -> np.ndarray:
         """The animals' true pose (W, 3) now (not the tracker's)."""

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from scenes.fish_settings import FishTrialConfig
-from scenes.trials import PLANTS, check_plant, refuse_options, stream_seed
+from scenes.trials import PLANTS, BridgedView, PlantView, check_plant, refuse_options, stream_seed
 
 __all__ = ["PLANTS", "BridgedFish", "SimFish", "check_options", "make_plant"]
 
@@ -43,21 +43,11 @@ def check_options(plant: str, trial_config: FishTrialConfig) -> None:
     refuse_options(plant, trial_config, _REFUSED)
 
 
-class SimFish:
+class SimFish(PlantView):
     """softsim's batched fish (:class:`softsim.fish.FishPlant`): its observation is the truth."""
 
     scene_camera = True
     """The scene's camera and speed noise act on the observation (in the groups)."""
-
-    def __init__(self, plant):
-        self.plant = plant
-        self.control_dt, self.world_count = plant.control_dt, plant.world_count
-
-    def reset(self) -> np.ndarray:
-        return self.plant.reset()
-
-    def step(self, u) -> np.ndarray:
-        return self.plant.step(u)
 
     def pose(self, obs: np.ndarray) -> np.ndarray:
         """The head centre and heading (W, 3) [m, m, rad]."""
@@ -70,28 +60,12 @@ class SimFish:
         return body_kinematics(self.plant.model, self.plant.state)["body_points"]
 
 
-class BridgedFish:
+class BridgedFish(BridgedView):
     """Fish behind their emulated STM32s (:class:`bridges.fish_plant.EmulatedFishPlant`): the observation is
     the host's, the truth the fish's own behind the devices."""
 
     scene_camera = False
     """The observation is the lab's already: the groups add no camera of their own."""
-
-    def __init__(self, plant):
-        self.plant = plant
-        self.control_dt, self.world_count = plant.control_dt, plant.world_count
-
-    def reset(self) -> np.ndarray:
-        return self.plant.reset()
-
-    def step(self, u) -> np.ndarray:
-        return self.plant.step(u)
-
-    def close(self) -> None:
-        self.plant.close()
-
-    def link_statistics(self) -> dict:
-        return self.plant.link_statistics()
 
     def pose(self, obs: np.ndarray) -> np.ndarray:
         """The fish's true head centre and heading (W, 3) at the period's end (not the tracker's)."""

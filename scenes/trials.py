@@ -25,7 +25,9 @@ import numpy as np
 
 __all__ = [
     "PLANTS",
+    "BridgedView",
     "Group",
+    "PlantView",
     "RayConfig",
     "check_count",
     "check_plant",
@@ -76,6 +78,32 @@ def refuse_options(plant: str, config, refused: dict) -> None:
             f"plant = {plant!r} cannot honour {type(config).__name__}.{named}: {reason}; "
             "leave it at its default or run on another plant"
         )
+
+
+class PlantView:
+    """A batch of one robot's plants as a scene's groups drive it: ``reset``, ``step``, the control period and
+    the world count. Each robot's view adds the truth its scene measures (:mod:`scenes.fish_plants`,
+    :mod:`scenes.cockroach_plants`)."""
+
+    def __init__(self, plant):
+        self.plant = plant
+        self.control_dt, self.world_count = plant.control_dt, plant.world_count
+
+    def reset(self) -> np.ndarray:
+        return self.plant.reset()
+
+    def step(self, u) -> np.ndarray:
+        return self.plant.step(u)
+
+
+class BridgedView(PlantView):
+    """A :class:`PlantView` of robots behind their emulated devices: it closes their links and reports them."""
+
+    def close(self) -> None:
+        self.plant.close()
+
+    def link_statistics(self) -> dict:
+        return self.plant.link_statistics()
 
 
 def close_plants(groups) -> None:

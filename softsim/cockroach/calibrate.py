@@ -282,19 +282,8 @@ def prediction_error(
     }
 
 
-def _box():
-    """The search's :class:`softsim.calibrate.AngleBox` over :data:`BOUNDS` (module docstring)."""
-    return AngleBox(SEARCHED, BOUNDS, linear=_LINEAR)
-
-
-def to_angles(x) -> np.ndarray:
-    """The search's angles ``z`` of ``x`` (:data:`SEARCHED` order) inside :data:`BOUNDS` (module docstring)."""
-    return _box().to_angles(x)
-
-
-def from_angles(z) -> np.ndarray:
-    """The values (:data:`SEARCHED` order) of the search's angles ``z``; every ``z`` is inside :data:`BOUNDS`."""
-    return _box().from_angles(z)
+_BOX = AngleBox(SEARCHED, BOUNDS, linear=_LINEAR)
+"""The search's box over :data:`BOUNDS`, in angles (module docstring)."""
 
 
 def calibrate(
@@ -350,14 +339,14 @@ def calibrate(
         raise ValueError(f"starting value(s) outside BOUNDS: {', '.join(f'{n} = {start[n]}' for n in outside)}")
     windows = load_windows(store, window, episodes=fit_episodes, arena_bounds=arena_bounds)
     free = np.array([n in fit for n in SEARCHED])
-    z0 = to_angles(x0)
+    z0 = _BOX.to_angles(x0)
     history, trace = [], []
     with tqdm(desc="calibrate cockroach", unit="eval", disable=not progress) as bar:
 
         def objective(zf):
             z = z0.copy()
             z[free] = zf
-            x = np.where(free, from_angles(z), x0)  # the others exactly as given
+            x = np.where(free, _BOX.from_angles(z), x0)  # the others exactly as given
             value = window_loss(dict(zip(SEARCHED, x, strict=True)), windows, draws=draws)
             history.append(value)
             trace.append([value, *x.tolist()])
@@ -378,7 +367,7 @@ def calibrate(
                 break
     best = int(np.argmin(history))
     x = np.array(trace[best][1:])
-    at_bound = _box().at_bound(SEARCHED, x, free)
+    at_bound = _BOX.at_bound(SEARCHED, x, free)
     return {
         "parameters": {n: float(v) for n, v in zip(SEARCHED, x, strict=True)},
         "fitted": [n for n in SEARCHED if n in fit],

@@ -67,12 +67,10 @@ __all__ = [
     "Windows",
     "calibrate",
     "episodes_from_rest",
-    "from_angles",
     "held_out_errors",
     "load_windows",
     "prediction_error",
     "simulate_poses",
-    "to_angles",
     "window_loss",
 ]
 
@@ -239,19 +237,8 @@ def prediction_error(x, windows: Windows, lags: dict) -> tuple[float, float]:
     return float(np.sqrt(np.mean(np.sum(d_position**2, axis=-1)))), float(np.sqrt(np.mean(d_heading**2)))
 
 
-def _box():
-    """The search's :class:`softsim.calibrate.AngleBox` over :data:`BOUNDS` (module docstring)."""
-    return AngleBox(SEARCHED, BOUNDS, linear=(COMMAND_DELAY,))
-
-
-def to_angles(x) -> np.ndarray:
-    """The search's angles ``z`` of ``x`` (:data:`SEARCHED` order) inside :data:`BOUNDS` (module docstring)."""
-    return _box().to_angles(x)
-
-
-def from_angles(z) -> np.ndarray:
-    """The values (:data:`SEARCHED` order) of the search's angles ``z``; every ``z`` is inside :data:`BOUNDS`."""
-    return _box().from_angles(z)
+_BOX = AngleBox(SEARCHED, BOUNDS, linear=(COMMAND_DELAY,))
+"""The search's box over :data:`BOUNDS`, in angles (module docstring)."""
 
 
 def calibrate(
@@ -302,14 +289,14 @@ def calibrate(
         raise ValueError(f"starting value(s) outside BOUNDS: {', '.join(f'{n} = {start[n]}' for n in outside)}")
     windows = load_windows(store, window, episodes=fit_episodes, tank_bounds=tank_bounds)
     free = np.array([n in fit for n in SEARCHED])
-    z0 = to_angles(x0)
+    z0 = _BOX.to_angles(x0)
     history, trace, lags = [], [], []
     with tqdm(desc="calibrate fish", unit="eval", disable=not progress) as bar:
 
         def objective(zf):
             z = z0.copy()
             z[free] = zf
-            x = np.where(free, from_angles(z), x0)  # the others exactly as given
+            x = np.where(free, _BOX.from_angles(z), x0)  # the others exactly as given
             value, lag = window_loss(x, windows)
             history.append(value)
             trace.append([value, *x.tolist()])
@@ -329,7 +316,7 @@ def calibrate(
         )
     best = int(np.argmin(history))  # Nelder-Mead's result.x: its best vertex
     x = np.array(trace[best][1:])
-    at_bound = _box().at_bound(SEARCHED, x, free)
+    at_bound = _BOX.at_bound(SEARCHED, x, free)
     return {
         "parameters": {n: float(v) for n, v in zip(PARAMETERS, x[: len(PARAMETERS)], strict=True)},
         "at_bound": at_bound,
