@@ -23,8 +23,9 @@ except ModuleNotFoundError as err:
 
 from softsim.envs.arm import ArmReach, ArmReachEnv, ArmReachVectorEnv
 from softsim.envs.cockroach import CockroachCorridor, CockroachCorridorEnv, CockroachCorridorVectorEnv
-from softsim.envs.core import RENDER_MODES, SoftsimEnv, SoftsimVectorEnv, Task
+from softsim.envs.core import RENDER_MODES, SoftsimEnv, SoftsimVectorEnv
 from softsim.envs.fish import FishWaypointEnv, FishWaypoints, FishWaypointVectorEnv
+from softsim.envs.task import Task
 
 ENV_IDS = {
     "softsim/Arm-v0": ("softsim.envs.arm:ArmReachEnv", "softsim.envs.arm:ArmReachVectorEnv"),

@@ -26,8 +26,9 @@ import numpy as np
 from softsim.arm.config import RodArmConfig
 from softsim.arm.datagen import CONTROL_DT
 from softsim.arm.plant import ArmPlant
-from softsim.envs.core import SoftsimEnv, SoftsimVectorEnv, Task, metadata
+from softsim.envs.core import SoftsimEnv, SoftsimVectorEnv, metadata
 from softsim.envs.render import circle, finish_axes
+from softsim.envs.task import Task
 from softsim.params import check_nonnegative, check_positive
 from softsim.spec import Spec
 from softsim.tensors import host
@@ -77,7 +78,7 @@ class ArmReach(Task):
             at most half the arm's rest length.
         action_cost: weight [m/rad^2] of the squared commands in the reward.
         config: the arm (``RodArmConfig()`` by default).
-        array_backend: ``"numpy"`` or ``"torch"`` (see :class:`softsim.envs.core.Task`).
+        array_backend: ``"numpy"`` or ``"torch"`` (see :class:`softsim.envs.task.Task`).
 
     Raises:
         ValueError: on a bad option.

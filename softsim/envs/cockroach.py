@@ -18,8 +18,9 @@ import numpy as np
 from softsim.cockroach.config import RANDOM_EFFECTS, CockroachConfig
 from softsim.cockroach.model import sample_random_effects
 from softsim.cockroach.plant import DEFAULT_CONTROL_DT, CockroachPlant
-from softsim.envs.core import SoftsimEnv, SoftsimVectorEnv, Task, metadata, write_rows
+from softsim.envs.core import SoftsimEnv, SoftsimVectorEnv, metadata
 from softsim.envs.render import PlanarRecorder, finish_axes
+from softsim.envs.task import Task, write_rows
 from softsim.params import check_positive, check_scalar
 from softsim.spec import Spec
 from softsim.tensors import host
@@ -47,7 +48,7 @@ class CockroachCorridor(Task):
         max_corridor_angle: largest corridor heading [rad] relative to the animal's start heading, in
             [0, pi).
         config: the animal (``CockroachConfig()``, the legged template, by default).
-        array_backend: ``"numpy"`` or ``"torch"`` (see :class:`softsim.envs.core.Task`).
+        array_backend: ``"numpy"`` or ``"torch"`` (see :class:`softsim.envs.task.Task`).
 
     Raises:
         ValueError: on a bad option.

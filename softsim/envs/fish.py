@@ -14,8 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from softsim.envs.core import SoftsimEnv, SoftsimVectorEnv, Task, metadata
+from softsim.envs.core import SoftsimEnv, SoftsimVectorEnv, metadata
 from softsim.envs.render import PlanarRecorder, circle, finish_axes
+from softsim.envs.task import Task
 from softsim.fish.config import FishConfig
 from softsim.fish.observe import body_kinematics
 from softsim.fish.plant import DEFAULT_CONTROL_DT, FishPlant
@@ -46,7 +47,7 @@ class FishWaypoints(Task):
         waypoint_bonus: reward for each waypoint reached [m of progress].
         config: the fish and its tank (``FishConfig()``, a 4 m x 2 m tank, by default); it needs tank walls
             and no IMU noise (the plant's noise streams would not follow the env's seeds).
-        array_backend: ``"numpy"`` or ``"torch"`` (see :class:`softsim.envs.core.Task`).
+        array_backend: ``"numpy"`` or ``"torch"`` (see :class:`softsim.envs.task.Task`).
 
     Raises:
         ValueError: on a bad option, open water, IMU noise, or a margin that leaves no room.
