@@ -155,11 +155,7 @@ class ArmPlant:
         self.time += self.control_dt
         truth = observe_state(self.model, self.state, self.markers)
         tip = truth[:, :3]
-        last = self._tip
-        if is_tensor(tip) and not is_tensor(last):
-            last = self._tip = torch_like(last, tip)
-        elif is_tensor(last) and not is_tensor(tip):
-            last = self._tip = host(last)
+        last = self._last_tip_like(tip)
         if self.max_tip_speed is not None:
             speed = namespace(tip).linalg.norm(tip - last, axis=1) / self.control_dt
             fast = speed > self.max_tip_speed
@@ -179,11 +175,15 @@ class ArmPlant:
         """Set the last tip positions [m] of ``worlds`` (indices) to ``tips`` (len(worlds), 3), for worlds
         whose state was put back to a recorded one: the next step's speed check measures from there.
         Host arrays or torch tensors on the plant's device."""
-        if is_tensor(tips) and not is_tensor(self._tip):
-            self._tip = torch_like(self._tip, tips)
-        elif is_tensor(self._tip) and not is_tensor(tips):
+        self._last_tip_like(tips)[worlds] = tips
+
+    def _last_tip_like(self, values):
+        """The last tips, moved to where ``values`` live (the device for a tensor, else the host) if needed."""
+        if is_tensor(values) and not is_tensor(self._tip):
+            self._tip = torch_like(self._tip, values)
+        elif is_tensor(self._tip) and not is_tensor(values):
             self._tip = host(self._tip).copy()
-        self._tip[worlds] = tips
+        return self._tip
 
     def node_positions(self) -> np.ndarray:
         """Current node positions [m], shape (world_count, node_count, 3) (for visualisation)."""
