@@ -353,7 +353,9 @@ def test_picked_up_the_animal_restarts_at_the_start_and_its_habituation_carries_
     traces = [a.trace for a in bridged.animals]
     sent = bridged.link_statistics()["frames_sent"]
     obs = bridged.pick_up()
-    assert np.allclose(obs[:, :2], 0.0, atol=0.03) and bridged.time == 10.5  # a period after the set-down
-    assert np.allclose([a.trace for a in bridged.animals], np.array(traces) * math.exp(-0.5 / tw.recovery_time))
+    np.testing.assert_allclose(obs[:, :2], 0.0, atol=0.03)
+    assert bridged.time == 10.5  # a period after the set-down
+    expected = np.array(traces) * math.exp(-0.5 / tw.recovery_time)
+    np.testing.assert_allclose([a.trace for a in bridged.animals], expected, rtol=1e-5, atol=1e-8)
     assert bridged.link_statistics()["frames_sent"] > sent and bridged.link_statistics()["trains_delivered"] == 1
     assert [d.boot_nonce for d in bridged.devices] == boots

@@ -285,16 +285,20 @@ def test_the_outline_follows_the_rigid_tail_and_a_scenes_tank_is_the_twins():
     plant.reset(pose=(0.5, -0.2, 0.7))
     points = plant.body_points()
     e = np.array([math.cos(0.7), math.sin(0.7)])
-    assert np.allclose(points[0], np.array([0.5, -0.2]) + tw.nose * e)
-    assert np.allclose(points[-1], np.array([0.5, -0.2]) - (tw.joint + tw.tail_length) * e)
+    np.testing.assert_allclose(points[0], np.array([0.5, -0.2]) + tw.nose * e, rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(
+        points[-1], np.array([0.5, -0.2]) - (tw.joint + tw.tail_length) * e, rtol=1e-5, atol=1e-8
+    )
     d = points[1:] - points[0]
-    assert np.allclose(d[:, 0] * e[1] - d[:, 1] * e[0], 0.0, atol=1e-12)  # on the axis
+    np.testing.assert_allclose(d[:, 0] * e[1] - d[:, 1] * e[0], 0.0, atol=1e-12)  # on the axis
     for _ in range(25):  # a held bias: the servo settles at it
         obs = plant.step([0.0, 0.5, 0.3])
     points, heading = plant.body_points(), obs[0, 2]
     tail = points[2:] - points[1]
     angles = np.arctan2(tail[:, 1], tail[:, 0]) - (heading + math.pi)
-    assert np.allclose(np.remainder(angles - plant.servo_angle + math.pi, 2 * math.pi) - math.pi, 0.0, atol=1e-9)
+    np.testing.assert_allclose(
+        np.remainder(angles - plant.servo_angle + math.pi, 2 * math.pi) - math.pi, 0.0, atol=1e-9
+    )
     assert np.isclose(np.linalg.norm(tail[-1]), tw.tail_length)
 
     tank = FishConfig(tank_bounds=(-4.0, 4.0, -2.5, 2.5), obstacles=((1.3, 0.0, 0.0, 0.6), (0, 1, 0.3, 0.5)),
