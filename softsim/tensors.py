@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["host", "is_tensor", "namespace", "torch_device", "torch_like", "view", "write"]
+__all__ = ["host", "is_tensor", "namespace", "torch_like", "view", "write"]
 
 
 def is_tensor(values) -> bool:
@@ -42,13 +42,6 @@ def torch_like(values, like):
     import torch
 
     return torch.as_tensor(np.asarray(values), dtype=like.dtype, device=like.device)
-
-
-def torch_device(device: str):
-    """The torch device of a Warp device name (``"cpu"``, ``"cuda:0"``)."""
-    import torch
-
-    return torch.device(device)
 
 
 def view(arr):
